@@ -1,0 +1,3 @@
+from reloc_cli.cli.app import main
+
+main()

@@ -1,0 +1,11 @@
+"""`reloc synth` (placeholder until its issue lands)."""
+
+from __future__ import annotations
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("synth", help="Not implemented yet.")
+    def _cmd() -> None:
+        raise typer.Exit(code=2)

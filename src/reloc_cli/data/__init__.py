@@ -1,0 +1,1 @@
+"""Dataset readers: every supported layout becomes one list of Frame records."""
