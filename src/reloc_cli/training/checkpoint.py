@@ -1,0 +1,218 @@
+"""Checkpoints of a run folder, and the loader `localize` uses.
+
+A run folder holds ``checkpoint.pt`` (everything to resume or localize),
+``config.json`` (the same config, human readable) and ``metrics.jsonl``.
+
+``checkpoint.pt`` is a plain dict of tensors, numbers and strings so that it loads
+with ``torch.load(..., weights_only=True)``, which cannot run code:
+
+- ``format`` / ``version``: ``"reloc-checkpoint"`` / 1.
+- ``iteration``: optimiser steps completed.
+- ``model``: the network's state_dict; ``optimizer``: Adam's state_dict.
+- ``sampler``: the sampler's generator state and epoch order (tensors), so a
+  resumed run draws exactly the samples an uninterrupted one would.
+- ``config_json``: the full TrainConfig as a JSON string.
+- ``meta``: what localize needs: arch, image_height, image_width (the input size
+  the net was trained at, before crops), output_offset (metres, world frame: the
+  mean training camera centre added to the network output), scene_name,
+  loss_spec, num_train_frames.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+from reloc_cli.atomic import atomic_path, write_text_atomic
+from reloc_cli.errors import CheckpointError
+
+if TYPE_CHECKING:
+    import torch
+
+    from reloc_cli.model.networks import CoordinateNet
+    from reloc_cli.training.config import TrainConfig
+
+CHECKPOINT_NAME = "checkpoint.pt"
+CONFIG_NAME = "config.json"
+FORMAT = "reloc-checkpoint"
+VERSION = 1
+_REQUIRED = ("format", "version", "iteration", "model", "config_json", "meta")
+_META_KEYS = (
+    "arch",
+    "image_height",
+    "image_width",
+    "output_offset",
+    "scene_name",
+    "loss_spec",
+    "num_train_frames",
+)
+
+
+@dataclass(frozen=True)
+class RunMetadata:
+    """Scene and model facts stored with every checkpoint (see the module docstring)."""
+
+    arch: str
+    image_height: int
+    image_width: int
+    output_offset: tuple[float, float, float]
+    scene_name: str
+    loss_spec: str
+    num_train_frames: int
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["output_offset"] = [float(v) for v in self.output_offset]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RunMetadata:
+        return cls(
+            arch=str(d["arch"]),
+            image_height=int(d["image_height"]),
+            image_width=int(d["image_width"]),
+            output_offset=tuple(float(v) for v in d["output_offset"]),  # type: ignore[arg-type]
+            scene_name=str(d["scene_name"]),
+            loss_spec=str(d["loss_spec"]),
+            num_train_frames=int(d["num_train_frames"]),
+        )
+
+
+@dataclass(frozen=True)
+class InferenceModel:
+    """A trained network ready for localize.
+
+    net: the CoordinateNet, eval mode, on the requested device; it maps RGB in
+        [0, 1] (B, 3, H, W) to world coordinates (B, 3, H/8, W/8), offset included.
+    image_height, image_width: the input size the net was trained at; localize
+        resizes query images to it (and scales K alike).
+    """
+
+    net: CoordinateNet
+    arch: str
+    image_height: int
+    image_width: int
+    scene_name: str
+    loss_spec: str
+    iteration: int
+    config: dict
+
+
+def checkpoint_path(run_or_file: Path) -> Path:
+    """``run/`` -> ``run/checkpoint.pt``; a file path is returned as is."""
+    run_or_file = Path(run_or_file)
+    return run_or_file / CHECKPOINT_NAME if run_or_file.is_dir() else run_or_file
+
+
+def save_checkpoint(
+    path: Path,
+    *,
+    model_state: dict[str, torch.Tensor],
+    optimizer_state: dict[str, Any],
+    sampler_state: dict[str, torch.Tensor],
+    iteration: int,
+    config: TrainConfig,
+    meta: RunMetadata,
+    metrics: dict[str, float] | None = None,
+) -> None:
+    """Write the checkpoint atomically (a reader sees the old one or the complete new one)."""
+    import torch
+
+    payload = {
+        "format": FORMAT,
+        "version": VERSION,
+        "iteration": int(iteration),
+        "model": model_state,
+        "optimizer": optimizer_state,
+        "sampler": sampler_state,
+        "config_json": config.to_json(),
+        "meta": meta.to_dict(),
+        "metrics": {k: float(v) for k, v in (metrics or {}).items()},
+    }
+    with atomic_path(path) as tmp:
+        torch.save(payload, tmp)
+
+
+def write_config_json(run_dir: Path, config: TrainConfig, meta: RunMetadata) -> Path:
+    target = Path(run_dir) / CONFIG_NAME
+    text = json.dumps({"config": config.to_dict(), "meta": meta.to_dict()}, indent=2)
+    write_text_atomic(target, text + "\n")
+    return target
+
+
+def read_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
+    """Load and validate a checkpoint with weights_only=True; CheckpointError if unusable."""
+    import torch
+
+    file = checkpoint_path(path)
+    if not file.is_file():
+        raise CheckpointError("no checkpoint found (expected a run folder or a .pt file)", file)
+    try:
+        payload = torch.load(file, map_location=map_location, weights_only=True)
+    except Exception as exc:  # unpickling errors come in many types; all mean "not usable"
+        # torch's own message suggests weights_only=False, which we never do: keep it out.
+        raise CheckpointError(
+            f"not a readable checkpoint: truncated, corrupt, or not written by `reloc train` "
+            f"({type(exc).__name__})",
+            file,
+        ) from exc
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise CheckpointError("not a reloc checkpoint", file)
+    if payload.get("version") != VERSION:
+        raise CheckpointError(
+            f"checkpoint version {payload.get('version')} is not supported (expected {VERSION})",
+            file,
+        )
+    missing = [k for k in _REQUIRED if k not in payload]
+    missing += [f"meta.{k}" for k in _META_KEYS if k not in payload.get("meta", {})]
+    if missing:
+        raise CheckpointError(f"checkpoint lacks {', '.join(missing)}", file)
+    try:
+        payload["config"] = json.loads(payload["config_json"])
+    except (TypeError, json.JSONDecodeError) as exc:
+        raise CheckpointError("checkpoint's config is not valid JSON", file) from exc
+    return payload
+
+
+def stored_config(path: Path) -> TrainConfig:
+    """The TrainConfig a checkpoint was written with."""
+    from reloc_cli.training.config import TrainConfig
+
+    payload = read_checkpoint(path)
+    return TrainConfig.from_dict(payload["config"])
+
+
+def load_inference_model(path: Path, device: torch.device) -> InferenceModel:
+    """Load a run folder or checkpoint file for localization.
+
+    Raises CheckpointError when the file is missing, corrupt, of another version, or
+    its weights do not fit the stored architecture.
+    """
+    from reloc_cli.model.networks import ARCHS, build_network
+
+    file = checkpoint_path(path)
+    payload = read_checkpoint(file, map_location="cpu")
+    meta = RunMetadata.from_dict(payload["meta"])
+    if meta.arch not in ARCHS:
+        raise CheckpointError(
+            f"unknown architecture {meta.arch!r} (this version knows {', '.join(ARCHS)})", file
+        )
+    net = build_network(meta.arch, output_offset_3=meta.output_offset)
+    try:
+        net.load_state_dict(payload["model"], strict=True)
+    except (RuntimeError, KeyError, TypeError) as exc:
+        first = str(exc).strip().splitlines()[0]
+        raise CheckpointError(f"weights do not fit arch {meta.arch!r}: {first}", file) from exc
+    net.eval().to(device)
+    return InferenceModel(
+        net=net,
+        arch=meta.arch,
+        image_height=meta.image_height,
+        image_width=meta.image_width,
+        scene_name=meta.scene_name,
+        loss_spec=meta.loss_spec,
+        iteration=int(payload["iteration"]),
+        config=payload["config"],
+    )

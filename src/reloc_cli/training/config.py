@@ -1,0 +1,218 @@
+"""The training configuration: one frozen dataclass, every option with a default.
+
+The defaults are the paper's 7-Scenes settings (Section 4.2): Adam with lr 1e-4,
+betas 0.9 / 0.999, eps 1e-8, batch 1, 600K iterations with the learning rate
+halved at 30, 60, 70, 80 and 90 percent, random shifts of up to 8 px, 640x480
+input (height 480). ``recipe_overrides`` names presets that set several options
+together; explicit options always win over a recipe.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from reloc_cli.errors import ConfigError
+
+RECIPES = ("paper", "fast")
+
+# Options that may differ between a run and its resumption without changing what
+# is computed (where and how fast it runs, how often it logs). ``iterations`` may
+# change too: it extends or shortens the run (and rescales the lr schedule).
+RUNTIME_FIELDS = frozenset(
+    {"scene_path", "out_dir", "device", "threads", "log_every", "checkpoint_every", "resume"}
+)
+RESUMABLE_CHANGES = RUNTIME_FIELDS | {"iterations"}
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything `reloc train` needs. Paths are kept as given.
+
+    scene_path: the scene file written by `reloc prepare`.
+    out_dir: the run folder (checkpoint.pt, config.json, metrics.jsonl).
+    loss: a loss spec such as ``ang+multi`` (``reloc_cli.losses.spec``).
+    arch: network architecture (``reloc_cli.model.networks.ARCHS``).
+    iterations: optimiser steps in total.
+    lr: initial learning rate (after warm-up).
+    adam_betas, adam_eps: Adam's parameters.
+    lr_schedule: ``step`` (multiply by ``lr_decay`` at each of ``lr_milestones``,
+        fractions of ``iterations``: the paper's schedule) or ``cosine`` (cosine
+        decay to zero after the warm-up).
+    warmup_iterations: linear warm-up from 0 to ``lr`` over this many steps (0: none).
+    grad_clip_norm: clip the global gradient norm to this value (None: no clipping).
+    batch_size: frames per step.
+    crop_size: (width, height) of random crops, multiples of 8, or None for the
+        whole (shifted) image.
+    crops_per_frame: crops taken from each frame per step (needs ``crop_size``);
+        a step sees ``batch_size * crops_per_frame`` samples.
+    image_height: training input height; width follows the aspect, rounded to a
+        multiple of 8.
+    max_shift: largest random shift in pixels, horizontally and vertically.
+    init_iterations: for ``rep+init``, iterations of the constant-depth stage;
+        None means one third of ``iterations``.
+    init_depth, lambda_multi, lambda_photo: loss options (metres, weights).
+    device: ``auto``, ``cpu`` or ``cuda``.
+    seed: seeds the network initialisation and the sampler.
+    threads: torch CPU threads inside train() (None: torch's default).
+    log_every: iterations between lines of metrics.jsonl.
+    checkpoint_every: iterations between checkpoints (one is always written at the end).
+    resume: continue from ``out_dir/checkpoint.pt``.
+    recipe: the preset the options came from (recorded, not interpreted by train()).
+    """
+
+    scene_path: Path
+    out_dir: Path
+    loss: str = "ang"
+    arch: str = "dsacpp"
+    iterations: int = 600_000
+    lr: float = 1e-4
+    adam_betas: tuple[float, float] = (0.9, 0.999)
+    adam_eps: float = 1e-8
+    lr_schedule: str = "step"
+    lr_milestones: tuple[float, ...] = (0.3, 0.6, 0.7, 0.8, 0.9)
+    lr_decay: float = 0.5
+    warmup_iterations: int = 0
+    grad_clip_norm: float | None = None
+    batch_size: int = 1
+    crop_size: tuple[int, int] | None = None
+    crops_per_frame: int = 1
+    image_height: int = 480
+    max_shift: int = 8
+    init_iterations: int | None = None
+    init_depth: float = 3.0
+    lambda_multi: float = 60.0
+    lambda_photo: float = 20.0
+    device: str = "auto"
+    seed: int = 0
+    threads: int | None = None
+    log_every: int = 100
+    checkpoint_every: int = 5000
+    resume: bool = False
+    recipe: str = "paper"
+
+    def __post_init__(self) -> None:
+        validate(self)
+
+    @property
+    def resolved_init_iterations(self) -> int:
+        if self.init_iterations is not None:
+            return self.init_iterations
+        return self.iterations // 3
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["scene_path"] = str(self.scene_path)
+        d["out_dir"] = str(self.out_dir)
+        return d
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> TrainConfig:
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ConfigError(f"unknown training options: {', '.join(unknown)}")
+        d = dict(d)
+        d["scene_path"] = Path(d["scene_path"])
+        d["out_dir"] = Path(d["out_dir"])
+        for name in ("adam_betas", "lr_milestones", "crop_size"):
+            if d.get(name) is not None:
+                d[name] = tuple(d[name])
+        return cls(**d)
+
+
+def _require(ok: bool, message: str) -> None:
+    if not ok:
+        raise ConfigError(message)
+
+
+def validate(c: TrainConfig) -> None:
+    """Raise ConfigError for options that cannot work (checked when a config is built)."""
+    _require(c.iterations >= 1, f"--iterations must be at least 1, got {c.iterations}")
+    _require(c.lr > 0, f"--lr must be positive, got {c.lr}")
+    _require(
+        c.lr_schedule in ("step", "cosine"),
+        f"lr_schedule must be step or cosine, got {c.lr_schedule!r}",
+    )
+    _require(all(0 < m < 1 for m in c.lr_milestones), "lr_milestones must be fractions in (0, 1)")
+    _require(c.warmup_iterations >= 0, "--warmup-iterations must be >= 0")
+    _require(
+        c.grad_clip_norm is None or c.grad_clip_norm > 0, "gradient clip norm must be positive"
+    )
+    _require(c.batch_size >= 1, f"--batch-size must be at least 1, got {c.batch_size}")
+    _require(c.crops_per_frame >= 1, "--crops-per-frame must be at least 1")
+    _require(
+        c.crop_size is not None or c.crops_per_frame == 1,
+        "--crops-per-frame needs --crop-size",
+    )
+    if c.crop_size is not None:
+        w, h = c.crop_size
+        _require(
+            w >= 8 and h >= 8 and w % 8 == 0 and h % 8 == 0,
+            f"--crop-size must be multiples of 8 of at least 8x8, got {w}x{h}",
+        )
+    _require(
+        c.image_height >= 8 and c.image_height % 8 == 0,
+        f"--image-height must be a positive multiple of 8, got {c.image_height}",
+    )
+    _require(c.max_shift >= 0, f"max_shift must be >= 0, got {c.max_shift}")
+    _require(c.init_iterations is None or c.init_iterations >= 0, "--init-iterations must be >= 0")
+    _require(c.init_depth > 0, f"--init-depth must be positive, got {c.init_depth}")
+    _require(c.lambda_multi >= 0 and c.lambda_photo >= 0, "loss weights must be >= 0")
+    _require(c.threads is None or c.threads >= 1, f"--threads must be at least 1, got {c.threads}")
+    _require(c.log_every >= 1, "--log-every must be at least 1")
+    _require(c.checkpoint_every >= 1, "--checkpoint-every must be at least 1")
+    _require(
+        c.recipe in RECIPES, f"unknown recipe {c.recipe!r}; choose one of {', '.join(RECIPES)}"
+    )
+
+
+# The fast recipe is PROVISIONAL: placeholder values from FIELD-NOTES.md (a higher
+# learning rate and several crops per step each helped; together they beat either).
+# The issue-7 study replaces them with measured ones and records why in
+# docs/results.md. It never changes the loss spec: the method stays the same.
+_FAST: dict[str, Any] = {
+    "arch": "half",
+    "image_height": 240,
+    "iterations": 6000,
+    "lr": 5e-4,
+    "warmup_iterations": 200,
+    "lr_schedule": "cosine",
+    "batch_size": 4,
+    "crop_size": (160, 120),
+    "crops_per_frame": 1,
+    "checkpoint_every": 1000,
+    "log_every": 50,
+}
+
+
+def recipe_overrides(name: str) -> dict[str, Any]:
+    """The options a recipe sets, as TrainConfig field names -> values.
+
+    ``paper`` is the dataclass defaults (the paper's settings) and sets nothing.
+    """
+    if name == "paper":
+        return {}
+    if name == "fast":
+        return dict(_FAST)
+    raise ConfigError(f"unknown recipe {name!r}; choose one of {', '.join(RECIPES)}")
+
+
+def build_config(
+    scene_path: Path, out_dir: Path, recipe: str = "paper", **explicit: Any
+) -> TrainConfig:
+    """A config from a recipe plus explicit options (which win). None values are ignored."""
+    options = {**recipe_overrides(recipe), **{k: v for k, v in explicit.items() if v is not None}}
+    return TrainConfig(scene_path=Path(scene_path), out_dir=Path(out_dir), recipe=recipe, **options)
+
+
+def config_changes(stored: TrainConfig, new: TrainConfig) -> list[str]:
+    """Names of fields that differ between two configs."""
+    a, b = stored.to_dict(), new.to_dict()
+    return sorted(k for k in a if a[k] != b.get(k))
