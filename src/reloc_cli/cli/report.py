@@ -1,11 +1,130 @@
-"""`reloc report` (placeholder until its issue lands)."""
+"""`reloc report`: score pose files against ground truth, as in the paper's Table 1."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import Annotated
+
 import typer
+
+from reloc_cli.cli.common import console, err_console, handle_errors
+from reloc_cli.errors import ConfigError
+from reloc_cli.evaluation.render import FORMATS, check_format, notes, render_report, rich_table
+from reloc_cli.evaluation.report import ReportConfig, build_report
+from reloc_cli.evaluation.summary import looks_like_threshold, parse_thresholds
+
+HELP = """Score localized poses against ground truth: per scene the share of frames within
+5cm and 5° with the median errors, e.g. `95.1% (2cm, 0.6°)`, and a Complete row over
+all frames of all scenes pooled; one column per run. Failed frames and frames missing
+from a run count as failures.
+
+Example: reloc report runA/ runB/poses.txt --scene chess.h5 --scene fire.h5
+--thresholds 2cm,2deg --format markdown --plot errors.png
+"""
+
+
+def split_run_tokens(tokens: list[Path], thresholds_given: bool) -> tuple[list[Path], list[str]]:
+    """Take threshold-shaped tokens that are not paths out of the RUN arguments.
+
+    `--thresholds 2cm,2deg 10cm,10deg` leaves `10cm,10deg` among the RUNs (an option
+    takes one value); it is a threshold when --thresholds was given.
+    """
+    runs: list[Path] = []
+    extra: list[str] = []
+    for token in tokens:
+        if looks_like_threshold(str(token)) and not token.exists():
+            if not thresholds_given:
+                raise ConfigError(
+                    f"{str(token)!r} looks like a threshold: pass it with --thresholds"
+                )
+            extra.append(str(token))
+        else:
+            runs.append(token)
+    if not runs:
+        raise ConfigError("no runs to report: give at least one pose file or run folder")
+    return runs, extra
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("report", help="Not implemented yet.")
-    def _cmd() -> None:
-        raise typer.Exit(code=2)
+    @app.command("report", help=HELP)
+    @handle_errors
+    def report(
+        runs: Annotated[
+            list[Path],
+            typer.Argument(
+                help="Pose files written by `reloc localize`, or run folders of them "
+                "(one <scene>.txt per scene).",
+                show_default=False,
+            ),
+        ],
+        scene: Annotated[
+            list[Path] | None,
+            typer.Option(
+                "--scene",
+                help="Scene file written by `reloc prepare` (repeat for several scenes).",
+                dir_okay=False,
+            ),
+        ] = None,
+        gt: Annotated[
+            list[Path] | None,
+            typer.Option(
+                "--gt",
+                help="Ground-truth pose file (cam_from_world, pose-file format); "
+                "the scene is named by its stem. Repeatable.",
+                dir_okay=False,
+            ),
+        ] = None,
+        split: Annotated[
+            str, typer.Option("--split", help="Split of the scene files to score.")
+        ] = "test",
+        thresholds: Annotated[
+            list[str] | None,
+            typer.Option(
+                "--thresholds",
+                help="Extra thresholds after 5cm,5deg, e.g. --thresholds 2cm,2deg 10cm,10deg.",
+            ),
+        ] = None,
+        fmt: Annotated[
+            str, typer.Option("--format", help=f"Output: {', '.join(FORMATS)}.")
+        ] = "table",
+        plot: Annotated[
+            Path | None,
+            typer.Option(
+                "--plot", help="Write cumulative error curves (needs matplotlib).", dir_okay=False
+            ),
+        ] = None,
+        labels: Annotated[
+            str | None, typer.Option("--labels", help="Column labels, comma-separated: a,b.")
+        ] = None,
+        allow_extra: Annotated[
+            bool,
+            typer.Option("--allow-extra", help="Ignore run frames not in the ground truth."),
+        ] = False,
+    ) -> None:
+        check_format(fmt)
+        run_paths, extra_tokens = split_run_tokens(runs, bool(thresholds))
+        if plot is not None:
+            from reloc_cli.evaluation.plots import check_plot_path
+
+            check_plot_path(plot)  # fail before any work when matplotlib is missing
+        config = ReportConfig(
+            runs=tuple(run_paths),
+            scenes=tuple(scene or ()),
+            gt_files=tuple(gt or ()),
+            split=split,
+            extra_thresholds=tuple(parse_thresholds([*(thresholds or []), *extra_tokens])),
+            labels=tuple(labels.split(",")) if labels is not None else None,
+            allow_extra=allow_extra,
+        )
+        result = build_report(config)
+        if fmt == "table" and console.is_terminal:
+            console.print(rich_table(result))
+            for line in notes(result):
+                console.print(line, highlight=False, soft_wrap=True, style="dim")
+        else:
+            typer.echo(render_report(result, fmt), nl=False)
+        if plot is not None:
+            from reloc_cli.evaluation.plots import write_error_plot
+
+            write_error_plot(result, plot)
+            err_console.print(f"wrote {plot}", highlight=False)

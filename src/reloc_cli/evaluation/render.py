@@ -1,0 +1,191 @@
+"""Render a Report as a rich table, markdown, csv or json.
+
+Table and markdown cells follow the paper's Table 1: ``95.1% (2cm, 0.6°)`` is
+the share of frames within 5cm/5° with the median translation error (whole
+centimetres, one decimal under 1 cm) and median rotation error (one decimal).
+csv and json carry the unrounded numbers; an infinite median (more than half
+the frames failed) is ``inf`` in csv and ``null`` in json.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+from reloc_cli.errors import ConfigError
+from reloc_cli.evaluation.report import Report
+from reloc_cli.evaluation.summary import SceneStats
+
+FORMATS = ("table", "markdown", "csv", "json")
+
+
+def format_cm(t_m: float) -> str:
+    if math.isinf(t_m):
+        return "inf"
+    cm = 100.0 * t_m
+    return f"{cm:.1f}cm" if cm < 1.0 else f"{cm:.0f}cm"
+
+
+def format_deg(r_deg: float) -> str:
+    return "inf" if math.isinf(r_deg) else f"{r_deg:.1f}°"
+
+
+def cell(stats: SceneStats) -> str:
+    """``95.1% (2cm, 0.6°)``: within the first threshold, with the medians."""
+    return f"{stats.within_pct(0):.1f}% ({format_cm(stats.median_t_m)}, {format_deg(stats.median_r_deg)})"
+
+
+def failed_cell(stats: SceneStats) -> str:
+    return f"{stats.failed} ({stats.missing} missing)" if stats.missing else str(stats.failed)
+
+
+def _grid(report: Report) -> tuple[list[str], list[list[str]]]:
+    """Header and rows shared by table and markdown."""
+    header = ["Scene"]
+    for run in report.runs:
+        header.append(run.label)
+        header += [f"{run.label} {t.display}" for t in report.thresholds[1:]]
+        header.append(f"{run.label} failed")
+    rows = []
+    for scene in [*report.scenes, None]:
+        row = [scene if scene is not None else "Complete"]
+        for run in report.runs:
+            stats = run.summary.scene(scene) if scene is not None else run.summary.complete
+            row.append(cell(stats))
+            row += [f"{stats.within_pct(j):.1f}%" for j in range(1, len(report.thresholds))]
+            row.append(f"{failed_cell(stats)} / {stats.frames}")
+        rows.append(row)
+    return header, rows
+
+
+def _title(report: Report) -> str:
+    split = f", {report.split} split" if report.split else ""
+    return f"{report.thresholds[0].display} (median error){split}"
+
+
+def notes(report: Report) -> list[str]:
+    """One line per note of each run (missing frames, ignored frames), labelled."""
+    return [f"{run.label}: {note}" for run in report.runs for note in run.notes]
+
+
+def rich_table(report: Report) -> Table:
+    header, rows = _grid(report)
+    table = Table(title=_title(report))
+    for i, name in enumerate(header):
+        table.add_column(name, justify="left" if i == 0 else "right", no_wrap=True)
+    for i, row in enumerate(rows):
+        table.add_row(*row, end_section=i == len(rows) - 2)
+    return table
+
+
+def _table_text(report: Report) -> str:
+    table = rich_table(report)
+    probe = Console(file=io.StringIO(), width=10_000)
+    width = max(80, probe.measure(table).maximum)
+    console = Console(file=io.StringIO(), width=width, color_system=None, force_terminal=False)
+    console.print(table)
+    for line in notes(report):
+        console.print(line, highlight=False, soft_wrap=True)
+    return console.file.getvalue()  # type: ignore[attr-defined]
+
+
+def _markdown(report: Report) -> str:
+    header, rows = _grid(report)
+
+    def line(cells: list[str]) -> str:
+        return "| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |"
+
+    out = [
+        f"**{_title(report)}**",
+        "",
+        line(header),
+        "|" + "|".join([":---"] + ["---:"] * (len(header) - 1)) + "|",
+    ]
+    out += [line(r) for r in rows]
+    lines = notes(report)
+    if lines:
+        out += ["", *[f"- {n}" for n in lines]]
+    return "\n".join(out) + "\n"
+
+
+def _pct_key(label: str) -> str:
+    return "pct_" + label.replace(",", "_").replace(".", "p")
+
+
+def _csv(report: Report) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(
+        ["run", "scene", "frames", "failed", "missing", "median_t_cm", "median_r_deg"]
+        + [_pct_key(t.label) for t in report.thresholds]
+    )
+    for run in report.runs:
+        for stats in [*run.summary.scenes, run.summary.complete]:
+            writer.writerow(
+                [run.label, stats.scene, stats.frames, stats.failed, stats.missing]
+                + [repr(100.0 * stats.median_t_m), repr(stats.median_r_deg)]
+                + [repr(stats.within_pct(j)) for j in range(len(report.thresholds))]
+            )
+    return buf.getvalue()
+
+
+def _finite_or_none(value: float) -> float | None:
+    return value if math.isfinite(value) else None
+
+
+def _stats_json(stats: SceneStats, report: Report) -> dict[str, Any]:
+    return {
+        "scene": stats.scene,
+        "frames": stats.frames,
+        "failed": stats.failed,
+        "missing": stats.missing,
+        "median_t_cm": _finite_or_none(100.0 * stats.median_t_m),
+        "median_r_deg": _finite_or_none(stats.median_r_deg),
+        "within": {t.label: stats.within[j] for j, t in enumerate(report.thresholds)},
+        "within_pct": {t.label: stats.within_pct(j) for j, t in enumerate(report.thresholds)},
+    }
+
+
+def report_json(report: Report) -> dict[str, Any]:
+    return {
+        "split": report.split,
+        "thresholds": [
+            {"label": t.label, "t_m": t.t_m, "r_deg": t.r_deg} for t in report.thresholds
+        ],
+        "scenes": list(report.scenes),
+        "runs": [
+            {
+                "label": run.label,
+                "sources": [str(p) for p in run.sources],
+                "scenes": [_stats_json(s, report) for s in run.summary.scenes],
+                "complete": _stats_json(run.summary.complete, report),
+                "notes": list(run.notes),
+            }
+            for run in report.runs
+        ],
+    }
+
+
+def render_report(report: Report, fmt: str) -> str:
+    """The report as text in one of FORMATS; an unknown format is a ConfigError."""
+    if fmt == "table":
+        return _table_text(report)
+    if fmt == "markdown":
+        return _markdown(report)
+    if fmt == "csv":
+        return _csv(report)
+    if fmt == "json":
+        return json.dumps(report_json(report), indent=2, allow_nan=False) + "\n"
+    raise ConfigError(f"unknown --format {fmt!r}: choose one of {', '.join(FORMATS)}")
+
+
+def check_format(fmt: str) -> str:
+    if fmt not in FORMATS:
+        raise ConfigError(f"unknown --format {fmt!r}: choose one of {', '.join(FORMATS)}")
+    return fmt
