@@ -54,6 +54,7 @@ def register(app: typer.Typer) -> None:
             typer.Argument(
                 help="Pose files written by `reloc localize`, or run folders of them "
                 "(one <scene>.txt per scene).",
+                metavar="RUN",
                 show_default=False,
             ),
         ],
@@ -62,6 +63,7 @@ def register(app: typer.Typer) -> None:
             typer.Option(
                 "--scene",
                 help="Scene file written by `reloc prepare` (repeat for several scenes).",
+                metavar="SCENE.h5",
                 dir_okay=False,
             ),
         ] = None,
@@ -71,6 +73,7 @@ def register(app: typer.Typer) -> None:
                 "--gt",
                 help="Ground-truth pose file (cam_from_world, pose-file format); "
                 "the scene is named by its stem. Repeatable.",
+                metavar="POSES.txt",
                 dir_okay=False,
             ),
         ] = None,
@@ -82,6 +85,7 @@ def register(app: typer.Typer) -> None:
             typer.Option(
                 "--thresholds",
                 help="Extra thresholds after 5cm,5deg, e.g. --thresholds 2cm,2deg 10cm,10deg.",
+                metavar="DIST,ANGLE",
             ),
         ] = None,
         fmt: Annotated[
@@ -120,11 +124,11 @@ def register(app: typer.Typer) -> None:
         if fmt == "table" and console.is_terminal:
             console.print(rich_table(result))
             for line in notes(result):
-                console.print(line, highlight=False, soft_wrap=True, style="dim")
+                console.print(line, markup=False, highlight=False, soft_wrap=True, style="dim")
         else:
             typer.echo(render_report(result, fmt), nl=False)
         if plot is not None:
             from reloc_cli.evaluation.plots import write_error_plot
 
             write_error_plot(result, plot)
-            err_console.print(f"wrote {plot}", highlight=False)
+            err_console.print(f"wrote {plot}", markup=False, highlight=False)
