@@ -6,8 +6,8 @@ import dataclasses
 
 import numpy as np
 import pytest
-from _readers_fixtures import make_7scenes, write_image, write_matrix
 
+from _readers_fixtures import make_7scenes, write_image, write_matrix
 from reloc_cli.data.depth_check import depth_agreement
 from reloc_cli.data.images import SEVENSCENES_DEPTH_K, depth_intrinsics, load_depth_m, load_rgb
 from reloc_cli.data.read import ReaderOptions, detect_format, read_dataset
