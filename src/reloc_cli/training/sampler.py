@@ -1,0 +1,374 @@
+"""Training batches from a prepared scene: preload once, then cheap tensor work per step.
+
+Preloading (once): every training frame's image is decoded, resized to the training
+resolution H x W (H = ``image_height``, W from the aspect, rounded to a multiple of 8;
+area interpolation; K scaled with ``geometry.scale_intrinsics``) and kept in memory
+as uint8 (about 0.9 MB per 640x480 frame). Co-visibility is turned into tensors per
+frame (keypoints mapped to H x W; observations in other *training* frames only, so
+no test pose ever enters training), and each frame's photometric image at h x w =
+H/8 x W/8 is precomputed.
+
+Per step (``FrameSampler.sample``):
+
+1. ``batch_size`` frames are drawn in epochs: a seeded permutation of the training
+   frames, consumed in order, a new one when it runs out.
+2. Random shift (DSAC++): the image content moves by (dx, dy), integers drawn
+   uniformly from [-max_shift, max_shift]; the uncovered border is zero (black)
+   and content pushed past the edge is cut. A pixel (u, v) of the frame lands at
+   (u + dx, v + dy), so K's principal point becomes (cx + dx, cy + dy). Shifting
+   by up to 8 px moves the 8x8 prediction grid over every sub-cell phase.
+3. Optional crops (``crop_size``): ``crops_per_frame`` windows of w x h at random
+   integer offsets (x0, y0) of the shifted image; K's principal point becomes
+   (cx - x0, cy - y0). Without crops the sample is the whole shifted image.
+4. ``multi``: the frame's keypoints move with the shift and crop; those outside the
+   sample ([-0.5, W - 0.5) x [-0.5, H - 0.5)) are dropped. For each kept keypoint
+   one other observing view is drawn uniformly (the paper's efficient form of
+   Eq. 4) and its native K, native pixel and cam_from_world are handed on.
+5. ``photo``: a neighbour is drawn uniformly from ``scene.neighbours(f)`` (training
+   frames only). The sample is resized to its output grid (8x8 average pooling,
+   so K is ``scale_intrinsics(K, 1/8)``); so is the neighbour, unshifted, and with
+   crops the same window (x0, y0, w, h) of it (neighbours are a few frames apart,
+   so the windows mostly overlap; points projecting outside simply do not count
+   in the photometric loss). Frames without a neighbour are left out of sampling
+   when the loss has a photo term (``frames_left_out`` counts them).
+
+All randomness comes from one seeded torch.Generator; ``state_dict`` holds it and
+the epoch order so a resumed run draws the same samples.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from reloc_cli.data.images import load_frame_rgb
+from reloc_cli.errors import ConfigError
+from reloc_cli.geometry import scale_intrinsics
+from reloc_cli.losses.batch import MultiViewTargets, PhotometricTargets, TrainBatch
+from reloc_cli.scene.data import SceneData
+
+_ASPECT_TOLERANCE = 0.01
+
+
+@dataclass(frozen=True)
+class SamplerOptions:
+    """What the sampler builds. Field meanings as in TrainConfig."""
+
+    image_height: int = 480
+    batch_size: int = 1
+    crop_size: tuple[int, int] | None = None  # (width, height)
+    crops_per_frame: int = 1
+    max_shift: int = 8
+    multi: bool = False
+    photo: bool = False
+
+
+@dataclass
+class _FrameCovis:
+    """One training frame's co-visibility as tensors (train resolution for keypoints)."""
+
+    kp_xy_K2: torch.Tensor  # float32, pixels at H x W
+    obs_start_K: torch.Tensor  # int64, first observation row of keypoint k
+    obs_count_K: torch.Tensor  # int64, >= 1
+    obs_frame_M: torch.Tensor  # int64, scene frame index (training frames only)
+    obs_xy_M2: torch.Tensor  # float32, native pixels of the observing frame
+
+
+def training_size(width: int, height: int, image_height: int) -> tuple[int, int]:
+    """(W, H) of the training input: H = image_height, W the aspect's multiple of 8."""
+    w = max(8, round(width * image_height / height / 8.0) * 8)
+    return w, image_height
+
+
+class FrameSampler:
+    """Builds TrainBatches for one scene (see the module docstring)."""
+
+    def __init__(
+        self,
+        scene: SceneData,
+        options: SamplerOptions,
+        device: torch.device,
+        generator: torch.Generator,
+        on_frame_loaded: Callable[[], None] | None = None,
+    ) -> None:
+        self.options = options
+        self.device = device
+        self.generator = generator
+        self.train_index = scene.split_indices("train")
+        if len(self.train_index) == 0:
+            raise ConfigError(f"scene {scene.name!r} has no training frames")
+        first = scene.frames[int(self.train_index[0])]
+        self.width, self.height = training_size(first.width, first.height, options.image_height)
+        self._check_crop()
+        self._load_images(scene, on_frame_loaded)
+        self._load_cameras(scene)
+        self.covis = self._load_covis(scene) if options.multi else None
+        self.neighbours = self._load_neighbours(scene) if options.photo else None
+        pool = np.arange(len(self.train_index))
+        if options.photo:
+            assert self.neighbours is not None
+            pool = np.array([i for i in pool if len(self.neighbours[i]) > 0], np.int64)
+            if len(pool) == 0:
+                raise ConfigError(
+                    f"the photo loss needs neighbours, but no training frame of scene "
+                    f"{scene.name!r} has one (re-run `reloc prepare` with neighbours)"
+                )
+        self.pool = torch.as_tensor(pool, dtype=torch.int64)
+        self.frames_left_out = len(self.train_index) - len(pool)
+        self._order = torch.empty(0, dtype=torch.int64)
+        self._cursor = 0
+
+    # ---- preloading -------------------------------------------------------------
+
+    def _check_crop(self) -> None:
+        if self.options.crop_size is None:
+            return
+        cw, ch = self.options.crop_size
+        if cw > self.width or ch > self.height:
+            raise ConfigError(
+                f"--crop-size {cw}x{ch} is larger than the training images "
+                f"({self.width}x{self.height})"
+            )
+
+    def _load_images(self, scene: SceneData, on_frame_loaded: Callable[[], None] | None) -> None:
+        W, H = self.width, self.height
+        images = torch.empty((len(self.train_index), 3, H, W), dtype=torch.uint8)
+        aspect = W / H
+        for i, f in enumerate(self.train_index):
+            frame = scene.frames[int(f)]
+            if abs(frame.width / frame.height - aspect) > _ASPECT_TOLERANCE * aspect + 8 / H:
+                raise ConfigError(
+                    f"training frame {frame.name} is {frame.width}x{frame.height}, another "
+                    f"aspect than the first frame's; one scene needs one aspect"
+                )
+            rgb = load_frame_rgb(frame)
+            if rgb.shape[:2] != (H, W):
+                rgb = cv2.resize(rgb, (W, H), interpolation=cv2.INTER_AREA)
+            images[i] = torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1)))
+            if on_frame_loaded is not None:
+                on_frame_loaded()
+        self.images_F3HW = images.to(self.device)
+        if self.options.photo:
+            small = F.avg_pool2d(self.images_F3HW.float().div_(255.0), 8)
+            self.small_images_F3hw = small
+
+    def _load_cameras(self, scene: SceneData) -> None:
+        W, H = self.width, self.height
+        K_train, K_small = [], []
+        for f in self.train_index:
+            frame = scene.frames[int(f)]
+            K = scale_intrinsics(frame.K, W / frame.width, H / frame.height)
+            K_train.append(K)
+            K_small.append(scale_intrinsics(K, 1.0 / 8.0))
+        dev = self.device
+        self.K_F33 = torch.as_tensor(np.stack(K_train), dtype=torch.float32, device=dev)
+        self.K_small_F33 = torch.as_tensor(np.stack(K_small), dtype=torch.float32, device=dev)
+        cams = np.stack([scene.frames[int(f)].cam_from_world for f in self.train_index])
+        self.cam_from_world_F44 = torch.as_tensor(cams, dtype=torch.float32, device=dev)
+        # Native cameras of every scene frame: multi-view targets refer to them.
+        all_K = np.stack([fr.K for fr in scene.frames])
+        all_cams = np.stack([fr.cam_from_world for fr in scene.frames])
+        self.native_K_A33 = torch.as_tensor(all_K, dtype=torch.float32, device=dev)
+        self.native_cam_from_world_A44 = torch.as_tensor(all_cams, dtype=torch.float32, device=dev)
+
+    def _load_covis(self, scene: SceneData) -> list[_FrameCovis | None]:
+        is_train = np.zeros(len(scene.frames), bool)
+        is_train[self.train_index] = True
+        out: list[_FrameCovis | None] = []
+        for f in self.train_index:
+            frame = scene.frames[int(f)]
+            cov = scene.covis.frame(int(f))
+            if cov.num_keypoints == 0:
+                out.append(None)
+                continue
+            keep_obs = is_train[cov.obs_frame_M]
+            counts = np.diff(cov.obs_offsets_K1)
+            owner = np.repeat(np.arange(cov.num_keypoints), counts)
+            kept_counts = np.bincount(owner[keep_obs], minlength=cov.num_keypoints)
+            has_obs = kept_counts > 0
+            if not has_obs.any():
+                out.append(None)
+                continue
+            # observations of dropped keypoints are dropped with them
+            keep_obs &= has_obs[owner]
+            starts = np.concatenate([[0], np.cumsum(kept_counts[has_obs])[:-1]])
+            sx, sy = self.width / frame.width, self.height / frame.height
+            kp = cov.keypoints_xy_K2[has_obs].astype(np.float64)
+            kp = np.stack([(kp[:, 0] + 0.5) * sx - 0.5, (kp[:, 1] + 0.5) * sy - 0.5], axis=1)
+            dev = self.device
+            out.append(
+                _FrameCovis(
+                    kp_xy_K2=torch.as_tensor(kp, dtype=torch.float32, device=dev),
+                    obs_start_K=torch.as_tensor(starts, dtype=torch.int64, device=dev),
+                    obs_count_K=torch.as_tensor(
+                        kept_counts[has_obs], dtype=torch.int64, device=dev
+                    ),
+                    obs_frame_M=torch.as_tensor(cov.obs_frame_M[keep_obs], device=dev),
+                    obs_xy_M2=torch.as_tensor(
+                        cov.obs_xy_M2[keep_obs], dtype=torch.float32, device=dev
+                    ),
+                )
+            )
+        return out
+
+    def _load_neighbours(self, scene: SceneData) -> list[np.ndarray]:
+        position = {int(f): i for i, f in enumerate(self.train_index)}
+        return [
+            np.array(
+                [position[int(n)] for n in scene.neighbours(int(f)) if int(n) in position], np.int64
+            )
+            for f in self.train_index
+        ]
+
+    # ---- per step ---------------------------------------------------------------
+
+    @property
+    def samples_per_step(self) -> int:
+        return self.options.batch_size * self.options.crops_per_frame
+
+    @property
+    def sample_size(self) -> tuple[int, int]:
+        """(width, height) of each sample fed to the network."""
+        return self.options.crop_size or (self.width, self.height)
+
+    def _next_frames(self) -> list[int]:
+        picked: list[int] = []
+        while len(picked) < self.options.batch_size:
+            if self._cursor >= len(self._order):
+                perm = torch.randperm(len(self.pool), generator=self.generator)
+                self._order = self.pool[perm]
+                self._cursor = 0
+            picked.append(int(self._order[self._cursor]))
+            self._cursor += 1
+        return picked
+
+    def _randint(self, low: int, high: int) -> int:
+        """Uniform integer in [low, high]."""
+        return int(torch.randint(low, high + 1, (1,), generator=self.generator))
+
+    def _shifted(self, i: int, dx: int, dy: int) -> torch.Tensor:
+        img = self.images_F3HW[i]
+        if dx == 0 and dy == 0:
+            return img
+        H, W = self.height, self.width
+        out = torch.zeros_like(img)
+        if abs(dx) < W and abs(dy) < H:
+            out[:, max(0, dy) : H + min(0, dy), max(0, dx) : W + min(0, dx)] = img[
+                :, max(0, -dy) : H - max(0, dy), max(0, -dx) : W - max(0, dx)
+            ]
+        return out
+
+    def sample(self) -> TrainBatch:
+        """One step's batch: ``samples_per_step`` samples of ``sample_size``."""
+        o = self.options
+        cw, ch = self.sample_size
+        images, Ks, cams, multis, windows = [], [], [], [], []
+        for i in self._next_frames():
+            dx = self._randint(-o.max_shift, o.max_shift) if o.max_shift else 0
+            dy = self._randint(-o.max_shift, o.max_shift) if o.max_shift else 0
+            shifted = self._shifted(i, dx, dy)
+            for _ in range(o.crops_per_frame):
+                x0 = self._randint(0, self.width - cw) if o.crop_size else 0
+                y0 = self._randint(0, self.height - ch) if o.crop_size else 0
+                images.append(shifted[:, y0 : y0 + ch, x0 : x0 + cw])
+                K = self.K_F33[i].clone()
+                K[0, 2] += dx - x0
+                K[1, 2] += dy - y0
+                Ks.append(K)
+                cams.append(self.cam_from_world_F44[i])
+                if o.multi:
+                    multis.append(self._multiview(i, dx - x0, dy - y0))
+                windows.append((i, x0, y0))
+        image_B3HW = torch.stack(images).float().div_(255.0)
+        K_B33 = torch.stack(Ks)
+        batch = TrainBatch(
+            image_B3HW=image_B3HW,
+            K_B33=K_B33,
+            cam_from_world_B44=torch.stack(cams),
+            multiview=multis if o.multi else None,
+        )
+        if o.photo:
+            batch.photometric = self._photometric(image_B3HW, windows)
+        return batch
+
+    def _multiview(self, i: int, ox: int, oy: int) -> MultiViewTargets | None:
+        assert self.covis is not None
+        cov = self.covis[i]
+        if cov is None:
+            return None
+        cw, ch = self.sample_size
+        xy = cov.kp_xy_K2 + torch.tensor([ox, oy], dtype=torch.float32, device=self.device)
+        inside = (
+            (xy[:, 0] >= -0.5) & (xy[:, 0] < cw - 0.5) & (xy[:, 1] >= -0.5) & (xy[:, 1] < ch - 0.5)
+        )
+        idx = torch.nonzero(inside).squeeze(1)
+        if len(idx) == 0:
+            return None
+        u = torch.rand(len(idx), generator=self.generator).to(self.device)
+        count = cov.obs_count_K[idx]
+        pick = torch.minimum((u * count).long(), count - 1)
+        rows = cov.obs_start_K[idx] + pick
+        other = cov.obs_frame_M[rows]
+        return MultiViewTargets(
+            kp_xy_K2=xy[idx],
+            other_cam_from_world_K44=self.native_cam_from_world_A44[other],
+            other_K_K33=self.native_K_A33[other],
+            other_xy_K2=cov.obs_xy_M2[rows],
+        )
+
+    def _photometric(
+        self, image_B3HW: torch.Tensor, windows: list[tuple[int, int, int]]
+    ) -> PhotometricTargets:
+        assert self.neighbours is not None
+        picks = []
+        for i, _, _ in windows:
+            nb = self.neighbours[i]
+            picks.append(int(nb[self._randint(0, len(nb) - 1)]))
+        n = torch.as_tensor(picks, dtype=torch.int64, device=self.device)
+        if self.options.crop_size is None:
+            neighbour_B3hw = self.small_images_F3hw[n]
+            neighbour_K_B33 = self.K_small_F33[n]
+        else:
+            cw, ch = self.options.crop_size
+            crops = [
+                self.images_F3HW[p, :, y0 : y0 + ch, x0 : x0 + cw]
+                for p, (_, x0, y0) in zip(picks, windows, strict=True)
+            ]
+            neighbour_B3hw = F.avg_pool2d(torch.stack(crops).float().div_(255.0), 8)
+            K = self.K_F33[n].clone()
+            K[:, 0, 2] -= torch.tensor([w[1] for w in windows], dtype=K.dtype, device=K.device)
+            K[:, 1, 2] -= torch.tensor([w[2] for w in windows], dtype=K.dtype, device=K.device)
+            neighbour_K_B33 = _pooled_K(K)
+        return PhotometricTargets(
+            image_B3hw=F.avg_pool2d(image_B3HW, 8),
+            neighbour_image_B3hw=neighbour_B3hw,
+            neighbour_K_B33=neighbour_K_B33,
+            neighbour_cam_from_world_B44=self.cam_from_world_F44[n],
+        )
+
+    # ---- resume -----------------------------------------------------------------
+
+    def state_dict(self) -> dict[str, torch.Tensor]:
+        return {
+            "generator": self.generator.get_state(),
+            "order": self._order.clone(),
+            "cursor": torch.tensor(self._cursor, dtype=torch.int64),
+        }
+
+    def load_state_dict(self, state: dict[str, torch.Tensor]) -> None:
+        self.generator.set_state(state["generator"])
+        self._order = state["order"].clone()
+        self._cursor = int(state["cursor"])
+
+
+def _pooled_K(K_B33: torch.Tensor) -> torch.Tensor:
+    """K after 8x8 average pooling: u -> (u + 0.5) / 8 - 0.5 (scale_intrinsics, s = 1/8)."""
+    K = K_B33.clone()
+    K[:, :2, :2] /= 8.0
+    K[:, :2, 2] = (K[:, :2, 2] + 0.5) / 8.0 - 0.5
+    return K

@@ -1,0 +1,30 @@
+"""The learning-rate schedule as a pure function of the iteration.
+
+Computed from the iteration alone (no scheduler object with state), so a resumed
+run is on the same schedule by construction.
+
+- ``step`` (the paper): lr multiplied by ``lr_decay`` (0.5) at each milestone, given
+  as fractions of ``iterations``: 0.3, 0.6, 0.7, 0.8, 0.9 are the paper's 180K,
+  360K, 420K, 480K and 540K of 600K.
+- ``cosine``: cosine decay from lr to 0 over the iterations after the warm-up.
+- Either starts with a linear warm-up over ``warmup_iterations`` (0 in the paper).
+"""
+
+from __future__ import annotations
+
+import math
+
+from reloc_cli.training.config import TrainConfig
+
+
+def learning_rate(config: TrainConfig, iteration: int) -> float:
+    """The lr for the step that takes the model from ``iteration`` to ``iteration + 1``."""
+    warm = config.warmup_iterations
+    if iteration < warm:
+        return config.lr * (iteration + 1) / warm
+    if config.lr_schedule == "cosine":
+        span = max(1, config.iterations - warm)
+        progress = min(1.0, (iteration - warm) / span)
+        return config.lr * 0.5 * (1.0 + math.cos(math.pi * progress))
+    passed = sum(1 for m in config.lr_milestones if iteration >= round(m * config.iterations))
+    return config.lr * config.lr_decay**passed
