@@ -16,7 +16,9 @@ from reloc_cli.cli.app import app
 def _param_line(param: Any) -> str:
     # typer vendors click; duck-type its Parameter/Argument rather than import it
     if param.param_type_name == "argument":
-        return f"- `{param.human_readable_name}` (argument{', required' if param.required else ''})"
+        # typer's TyperArgument has no click human_readable_name: use its metavar
+        name = getattr(param, "human_readable_name", None) or param.metavar or param.name
+        return f"- `{name}` (argument{', required' if param.required else ''})"
     opts = ", ".join(f"`{o}`" for o in [*param.opts, *param.secondary_opts])
     help_text = " ".join((getattr(param, "help", None) or "").split())
     default = param.default
