@@ -512,3 +512,11 @@ def test_missing_matplotlib_gives_the_install_hint(report, tmp_path, monkeypatch
     assert "pip install 'reloc-cli[plot]'" in str(exc.value)
     assert "\n" not in str(exc.value)
     assert not (tmp_path / "errors.png").exists()
+
+
+def test_cumulative_share_never_reaches_failures():
+    from reloc_cli.evaluation.plots import cumulative_share
+
+    grid = np.array([0.0, 1.0, 2.0, 3.0, 100.0])
+    share = cumulative_share(np.array([1.0, 3.0, math.inf]), grid)
+    np.testing.assert_allclose(share, [0.0, 100 / 3, 100 / 3, 200 / 3, 200 / 3])
