@@ -126,8 +126,9 @@ def _extra_frames(
 
 
 def _score_run(
-    label: str, sources: list[PoseSource], gts: list[GroundTruth], config: ReportConfig
+    sources: list[PoseSource], gts: list[GroundTruth], config: ReportConfig
 ) -> tuple[list[FrameError], list[str]]:
+    """Every ground-truth frame's error for one run, and notes on missing or ignored frames."""
     by_scene = assign_scenes(sources, gts)
     errors: list[FrameError] = []
     notes: list[str] = []
@@ -176,7 +177,7 @@ def build_report(config: ReportConfig, scene_loader: SceneLoader | None = None) 
     thresholds = with_default(config.extra_thresholds)
     runs = []
     for label, sources in zip(labels, run_sources, strict=True):
-        errors, notes = _score_run(label, sources, gts, config)
+        errors, notes = _score_run(sources, gts, config)
         runs.append(
             RunReport(
                 label=label,
