@@ -79,7 +79,8 @@ def _load(model: Path):
     try:
         return pycolmap.Reconstruction(str(model))
     except Exception as exc:  # pycolmap raises several types for a bad model
-        raise InputError(f"cannot read COLMAP model: {exc}", model) from exc
+        detail = " ".join(str(exc).split()) or type(exc).__name__
+        raise InputError(f"cannot read COLMAP model: {detail}", model) from exc
 
 
 def _camera_K(camera, model: Path) -> np.ndarray:
