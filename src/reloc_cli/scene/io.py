@@ -1,0 +1,251 @@
+"""Write and read the HDF5 scene file (schema in ``schema.py``, documented in docs/scene-file.md).
+
+``save_scene`` writes atomically (temporary file beside the target, then a
+rename), so an interrupted save leaves the old file or none. ``load_scene``
+checks the magic, the schema version and the shapes, and turns anything wrong
+into one ``SceneFileError`` naming the file.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+from reloc_cli import __version__
+from reloc_cli.atomic import atomic_path
+from reloc_cli.data.frame import Frame
+from reloc_cli.errors import SceneFileError
+from reloc_cli.scene import schema as S
+from reloc_cli.scene.data import CovisibilityTable, SceneData
+
+_STR = h5py.string_dtype(encoding="utf-8")
+
+
+def _relative(path: Path, root: Path) -> str:
+    """``path`` relative to ``root`` (posix), or absolute when it lies outside the root."""
+    try:
+        return Path(path).relative_to(root).as_posix()
+    except ValueError:
+        return Path(path).as_posix()
+
+
+def _write_frames(group: h5py.Group, frames: list[Frame], root: Path) -> None:
+    def strings(name: str, values: list[str]) -> None:
+        group.create_dataset(name, data=np.array(values, dtype=object), dtype=_STR)
+
+    strings(S.FRAME_NAME, [f.name for f in frames])
+    strings(S.FRAME_IMAGE, [_relative(f.image_path, root) for f in frames])
+    strings(S.FRAME_SPLIT, [f.split for f in frames])
+    strings(S.FRAME_SEQUENCE, [f.sequence for f in frames])
+    strings(
+        S.FRAME_DEPTH,
+        ["" if f.depth_path is None else _relative(f.depth_path, root) for f in frames],
+    )
+    group[S.FRAME_INDEX] = np.array([f.index for f in frames], np.int64)
+    group[S.FRAME_K] = np.array([f.K for f in frames], np.float64).reshape(-1, 3, 3)
+    group[S.FRAME_WIDTH] = np.array([f.width for f in frames], np.int32)
+    group[S.FRAME_HEIGHT] = np.array([f.height for f in frames], np.int32)
+    group[S.FRAME_WORLD_FROM_CAM] = np.array(
+        [f.world_from_cam for f in frames], np.float64
+    ).reshape(-1, 4, 4)
+    group[S.FRAME_DEPTH_SCALE] = np.array([f.depth_scale for f in frames], np.float64)
+    group[S.FRAME_DEPTH_REGISTERED] = np.array([f.depth_registered for f in frames], np.uint8)
+
+
+def save_scene(path: str | Path, scene: SceneData) -> Path:
+    """Write ``scene`` to ``path`` atomically; returns the path.
+
+    Image and depth paths are stored relative to ``scene.root`` (absolute when
+    outside it); the root itself is a root attribute.
+    """
+    path = Path(path)
+    root = Path(scene.root)
+    covis = scene.covis
+    try:
+        with atomic_path(path) as tmp, h5py.File(tmp, "w") as h5:
+            h5.attrs[S.ATTR_MAGIC] = S.MAGIC
+            h5.attrs[S.ATTR_VERSION] = S.SCHEMA_VERSION
+            h5.attrs[S.ATTR_NAME] = scene.name
+            h5.attrs[S.ATTR_ROOT] = root.as_posix()
+            h5.attrs[S.ATTR_WRITER] = f"reloc-cli {__version__}"
+            h5.attrs[S.ATTR_PROVENANCE] = json.dumps(scene.provenance, default=str, sort_keys=True)
+            _write_frames(h5.create_group(S.FRAMES), scene.frames, root)
+            nb = h5.create_group(S.NEIGHBOURS)
+            nb[S.NEIGHBOUR_OFFSETS] = np.asarray(scene.neighbour_offsets_F1, np.int64)
+            nb[S.NEIGHBOUR_INDEX] = np.asarray(scene.neighbour_index, np.int64)
+            nb.attrs[S.ATTR_MAX_INDEX_DISTANCE] = int(scene.provenance.get("neighbours", -1))
+            cv = h5.create_group(S.COVIS)
+            cv.attrs[S.ATTR_COVIS_SOURCE] = str(scene.provenance.get("covis", "none"))
+            cv[S.COVIS_KP_OFFSETS] = np.asarray(covis.kp_offsets_F1, np.int64)
+            cv[S.COVIS_KP_XY] = np.asarray(covis.kp_xy_N2, np.float32).reshape(-1, 2)
+            cv[S.COVIS_KP_POINT_XYZ] = np.asarray(covis.kp_point_xyz_N3, np.float32).reshape(-1, 3)
+            cv[S.COVIS_OBS_OFFSETS] = np.asarray(covis.obs_offsets_N1, np.int64)
+            cv[S.COVIS_OBS_FRAME] = np.asarray(covis.obs_frame_M, np.int64)
+            cv[S.COVIS_OBS_XY] = np.asarray(covis.obs_xy_M2, np.float32).reshape(-1, 2)
+    except OSError as exc:
+        raise SceneFileError(f"cannot write the scene file: {exc}", path) from exc
+    return path
+
+
+def _strings(ds: h5py.Dataset) -> list[str]:
+    return [s.decode("utf-8") if isinstance(s, bytes) else str(s) for s in ds[()]]
+
+
+def _check_header(h5: h5py.File, path: Path) -> None:
+    magic = h5.attrs.get(S.ATTR_MAGIC)
+    if isinstance(magic, bytes):
+        magic = magic.decode("utf-8", "replace")
+    if magic != S.MAGIC:
+        raise SceneFileError(
+            "an HDF5 file but not a reloc scene file (no 'magic' attribute "
+            f"{S.MAGIC!r}); write one with `reloc prepare`",
+            path,
+        )
+    version = h5.attrs.get(S.ATTR_VERSION)
+    if version is None:
+        raise SceneFileError("scene file without a schema version; re-run `reloc prepare`", path)
+    if int(version) != S.SCHEMA_VERSION:
+        newer = "a newer" if int(version) > S.SCHEMA_VERSION else "an older"
+        raise SceneFileError(
+            f"scene file schema version {int(version)} is from {newer} reloc; this reloc reads "
+            f"version {S.SCHEMA_VERSION}: re-run `reloc prepare` (or use a matching reloc)",
+            path,
+        )
+
+
+def _read_group(h5: h5py.File, group: str, names: tuple[str, ...]) -> dict[str, Any]:
+    if group not in h5:
+        raise KeyError(group)
+    g = h5[group]
+    out: dict[str, Any] = {}
+    for name in names:
+        if name not in g:
+            raise KeyError(f"{group}/{name}")
+        ds = g[name]
+        out[name] = _strings(ds) if ds.dtype.kind == "O" else ds[()]
+    return out
+
+
+def _check_offsets(offsets: np.ndarray, rows: int, count: int, what: str, path: Path) -> None:
+    ok = (
+        offsets.ndim == 1
+        and len(offsets) == rows + 1
+        and (len(offsets) == 0 or (offsets[0] == 0 and offsets[-1] == count))
+        and bool(np.all(np.diff(offsets) >= 0))
+    )
+    if not ok:
+        raise SceneFileError(f"corrupt scene file: inconsistent offsets in {what}", path)
+
+
+def _frames_from(fr: dict[str, Any], root: Path, path: Path) -> list[Frame]:
+    n = len(fr[S.FRAME_NAME])
+    for name in S.FRAME_DATASETS:
+        if len(fr[name]) != n:
+            raise SceneFileError(
+                f"corrupt scene file: {S.FRAMES}/{name} has {len(fr[name])} rows, expected {n}",
+                path,
+            )
+    if fr[S.FRAME_K].shape[1:] != (3, 3) or fr[S.FRAME_WORLD_FROM_CAM].shape[1:] != (4, 4):
+        raise SceneFileError("corrupt scene file: K or world_from_cam has the wrong shape", path)
+    frames = []
+    for i in range(n):
+        depth = fr[S.FRAME_DEPTH][i]
+        frames.append(
+            Frame(
+                name=fr[S.FRAME_NAME][i],
+                image_path=root / fr[S.FRAME_IMAGE][i],
+                world_from_cam=np.array(fr[S.FRAME_WORLD_FROM_CAM][i], np.float64),
+                K=np.array(fr[S.FRAME_K][i], np.float64),
+                width=int(fr[S.FRAME_WIDTH][i]),
+                height=int(fr[S.FRAME_HEIGHT][i]),
+                split=fr[S.FRAME_SPLIT][i],  # type: ignore[arg-type]
+                sequence=fr[S.FRAME_SEQUENCE][i],
+                index=int(fr[S.FRAME_INDEX][i]),
+                depth_path=(root / depth) if depth else None,
+                depth_scale=float(fr[S.FRAME_DEPTH_SCALE][i]),
+                depth_registered=bool(fr[S.FRAME_DEPTH_REGISTERED][i]),
+            )
+        )
+    return frames
+
+
+def _scene_from(h5: h5py.File, path: Path, root_override: Path | None) -> SceneData:
+    _check_header(h5, path)
+    stored_root = h5.attrs[S.ATTR_ROOT]
+    stored_root = stored_root.decode() if isinstance(stored_root, bytes) else str(stored_root)
+    root = Path(root_override) if root_override is not None else Path(stored_root)
+    fr = _read_group(h5, S.FRAMES, S.FRAME_DATASETS)
+    nb = _read_group(h5, S.NEIGHBOURS, (S.NEIGHBOUR_OFFSETS, S.NEIGHBOUR_INDEX))
+    cv = _read_group(h5, S.COVIS, S.COVIS_DATASETS)
+    frames = _frames_from(fr, root, path)
+    n = len(frames)
+    _check_offsets(nb[S.NEIGHBOUR_OFFSETS], n, len(nb[S.NEIGHBOUR_INDEX]), "neighbours", path)
+    covis = CovisibilityTable(
+        kp_offsets_F1=np.asarray(cv[S.COVIS_KP_OFFSETS], np.int64),
+        kp_xy_N2=np.asarray(cv[S.COVIS_KP_XY], np.float32),
+        kp_point_xyz_N3=np.asarray(cv[S.COVIS_KP_POINT_XYZ], np.float32),
+        obs_offsets_N1=np.asarray(cv[S.COVIS_OBS_OFFSETS], np.int64),
+        obs_frame_M=np.asarray(cv[S.COVIS_OBS_FRAME], np.int64),
+        obs_xy_M2=np.asarray(cv[S.COVIS_OBS_XY], np.float32),
+    )
+    _check_offsets(covis.kp_offsets_F1, n, len(covis.kp_xy_N2), "covis keypoints", path)
+    _check_offsets(
+        covis.obs_offsets_N1,
+        len(covis.kp_xy_N2),
+        len(covis.obs_frame_M),
+        "covis observations",
+        path,
+    )
+    if len(covis.obs_xy_M2) != len(covis.obs_frame_M) or len(covis.kp_point_xyz_N3) != len(
+        covis.kp_xy_N2
+    ):
+        raise SceneFileError("corrupt scene file: covis arrays disagree in length", path)
+    if len(covis.obs_frame_M) and (covis.obs_frame_M.min() < 0 or covis.obs_frame_M.max() >= n):
+        raise SceneFileError("corrupt scene file: covis observation frame index out of range", path)
+    provenance = json.loads(h5.attrs.get(S.ATTR_PROVENANCE, "{}"))
+    return SceneData(
+        name=str(h5.attrs.get(S.ATTR_NAME, path.stem)),
+        root=root,
+        frames=frames,
+        neighbour_offsets_F1=np.asarray(nb[S.NEIGHBOUR_OFFSETS], np.int64),
+        neighbour_index=np.asarray(nb[S.NEIGHBOUR_INDEX], np.int64),
+        covis=covis,
+        provenance=provenance,
+    )
+
+
+def load_scene(path: str | Path, root: str | Path | None = None) -> SceneData:
+    """Read a scene file written by ``save_scene``.
+
+    Args:
+        path: the ``.h5`` file.
+        root: optional dataset root replacing the stored one (a dataset that was
+            moved); relative image and depth paths are resolved against it.
+
+    Raises:
+        SceneFileError: the file is missing, not HDF5, truncated, not ours, of
+            another schema version, or internally inconsistent.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise SceneFileError("no such scene file (write one with `reloc prepare`)", path)
+    if not h5py.is_hdf5(path):
+        raise SceneFileError(
+            "not an HDF5 file; expected a scene file written by `reloc prepare`", path
+        )
+    try:
+        with h5py.File(path, "r") as h5:
+            return _scene_from(h5, path, Path(root) if root is not None else None)
+    except SceneFileError:
+        raise
+    except KeyError as exc:
+        raise SceneFileError(f"corrupt scene file: missing {exc.args[0]!r}", path) from exc
+    except (OSError, ValueError, TypeError) as exc:
+        detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+        raise SceneFileError(
+            f"cannot read the scene file (truncated or corrupt?): {detail}", path
+        ) from exc

@@ -1,0 +1,309 @@
+"""``prepare``: a dataset folder -> one HDF5 scene file (frames, neighbours, co-visibility).
+
+``prepare_scene(PrepareConfig(...))`` is what ``reloc prepare`` calls and what
+tests call directly. Stages: read the frames, build neighbour lists, build
+co-visibility (COLMAP, an existing model, or none), write the file atomically.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from rich.console import Console
+from rich.progress import (
+    BarColumn,
+    MofNCompleteColumn,
+    Progress,
+    TaskID,
+    TextColumn,
+    TimeElapsedColumn,
+)
+
+from reloc_cli import __version__
+from reloc_cli.data.frame import Frame
+from reloc_cli.data.read import FORMATS, ReaderOptions, detect_format, read_dataset
+from reloc_cli.errors import ConfigError, InputError
+from reloc_cli.scene.colmap_steps import MATCHERS, ColmapOptions
+from reloc_cli.scene.data import CovisibilityTable, SceneData
+from reloc_cli.scene.io import save_scene
+from reloc_cli.scene.neighbours import build_neighbours
+from reloc_cli.scene.tracks import (
+    DEFAULT_MAX_REPROJ_ERROR_PX,
+    Tracks,
+    TrackStats,
+    covis_from_tracks,
+)
+
+COVIS_SOURCES = ("colmap", "model", "none")
+
+
+@dataclass(frozen=True)
+class PrepareConfig:
+    """Options of ``prepare_scene``.
+
+    dataset: the dataset folder; format: its layout (``FORMATS``, 'auto' detects).
+    out: the scene file to write (replaced atomically if it exists).
+    covis: 'colmap' (SIFT + matching + triangulation with the known poses),
+        'model' (tracks of an existing COLMAP model or .nvm), 'none'.
+    model_path: the model for covis='model' (default: found in the dataset folder).
+    neighbours: max frame-index distance of photometric neighbours.
+    workdir: COLMAP database and model (default: ``<out stem>.colmap`` beside out);
+        reused when inputs and options are unchanged.
+    overwrite: discard the work folder and rebuild everything.
+    max_train_frames: keep only the first N training frames (in (sequence, index)
+        order); None keeps all. For quick runs and tests.
+    max_reproj_error_px: observations further than this from the projection of their
+        point with the frame's pose are dropped.
+    """
+
+    dataset: Path
+    out: Path
+    format: str = "auto"
+    covis: str = "colmap"
+    model_path: Path | None = None
+    neighbours: int = 10
+    workdir: Path | None = None
+    overwrite: bool = False
+    reader: ReaderOptions = field(default_factory=ReaderOptions)
+    colmap: ColmapOptions = field(default_factory=ColmapOptions)
+    max_train_frames: int | None = None
+    max_reproj_error_px: float = DEFAULT_MAX_REPROJ_ERROR_PX
+
+    def __post_init__(self) -> None:
+        if self.format not in FORMATS:
+            raise ConfigError(
+                f"unknown --format {self.format!r}; choose one of {', '.join(FORMATS)}"
+            )
+        if self.covis not in COVIS_SOURCES:
+            raise ConfigError(
+                f"unknown --covis {self.covis!r}; choose one of {', '.join(COVIS_SOURCES)}"
+            )
+        if self.colmap.matcher not in MATCHERS:
+            raise ConfigError(
+                f"unknown --matcher {self.colmap.matcher!r}; choose one of {', '.join(MATCHERS)}"
+            )
+        if self.neighbours < 0:
+            raise ConfigError(f"--neighbours must be >= 0, got {self.neighbours}")
+        if self.max_train_frames is not None and self.max_train_frames < 1:
+            raise ConfigError(f"max_train_frames must be >= 1, got {self.max_train_frames}")
+        if not self.max_reproj_error_px > 0:
+            raise ConfigError(f"max_reproj_error_px must be > 0, got {self.max_reproj_error_px}")
+        if self.colmap.num_threads < 1:
+            raise ConfigError(f"num_threads must be >= 1, got {self.colmap.num_threads}")
+
+    @property
+    def resolved_workdir(self) -> Path:
+        out = Path(self.out)
+        return Path(self.workdir) if self.workdir is not None else out.parent / f"{out.stem}.colmap"
+
+
+@dataclass(frozen=True)
+class PrepareSummary:
+    """What prepare wrote; the counts are those of the file."""
+
+    out: Path
+    frames_train: int
+    frames_test: int
+    sequences: int
+    covis: str
+    keypoints: int
+    keypoints_per_train_frame: float
+    observations: int
+    points: int
+    seconds: dict[str, float]
+    counts: dict[str, int] = field(default_factory=dict)
+    reused: tuple[str, ...] = ()
+    messages: tuple[str, ...] = ()
+
+
+class _Stages:
+    """One rich progress bar per stage (disabled: nothing printed) and the time of each."""
+
+    def __init__(self, progress: Progress | None):
+        self.progress = progress
+        self.tasks: dict[str, TaskID] = {}
+        self.seconds: dict[str, float] = {}
+
+    def update(self, stage: str, done: int, total: int) -> None:
+        if self.progress is None:
+            return
+        if stage not in self.tasks:
+            self.tasks[stage] = self.progress.add_task(stage, total=total)
+        self.progress.update(self.tasks[stage], completed=done, total=total)
+
+    @contextmanager
+    def stage(self, name: str, total: int = 1) -> Iterator[None]:
+        self.update(name, 0, total)
+        t0 = time.perf_counter()
+        yield
+        self.seconds[name] = self.seconds.get(name, 0.0) + time.perf_counter() - t0
+        self.update(name, total, total)
+
+
+def _read_frames(config: PrepareConfig) -> tuple[list[Frame], str]:
+    dataset = Path(config.dataset)
+    if not dataset.is_dir():
+        raise InputError("dataset folder not found", dataset)
+    layout = detect_format(dataset) if config.format == "auto" else config.format
+    frames = read_dataset(dataset, layout, config.reader)
+    if config.max_train_frames is not None:
+        train = [f for f in frames if f.split == "train"][: config.max_train_frames]
+        keep = {id(f) for f in train}
+        frames = [f for f in frames if f.split == "test" or id(f) in keep]
+    return frames, layout
+
+
+def _tracks(
+    config: PrepareConfig,
+    frames: list[Frame],
+    stages: _Stages,
+    messages: list[str],
+    extra: dict[str, Any],
+) -> Tracks:
+    if config.covis == "none":
+        return Tracks.empty()
+    if config.covis == "model":
+        from reloc_cli.scene.covis_model import model_tracks
+
+        with stages.stage("read model"):
+            result = model_tracks(frames, Path(config.dataset).resolve(), config.model_path)
+        messages += result.messages
+        extra["counts"].update(result.counts)
+        extra["model_path"] = str(result.model_path)
+        extra["model_kind"] = result.kind
+        return result.tracks
+    from reloc_cli.scene.covis_colmap import colmap_tracks
+
+    result = colmap_tracks(
+        frames,
+        config.resolved_workdir,
+        config.colmap,
+        overwrite=config.overwrite,
+        progress=stages.update,
+    )
+    messages += result.messages
+    stages.seconds.update(result.seconds)
+    extra["counts"].update(result.counts)
+    extra["reused"] = result.reused
+    extra["workdir"] = str(config.resolved_workdir)
+    return result.tracks
+
+
+def _check_dropped(stats: TrackStats, threshold: float, messages: list[str]) -> None:
+    total = stats.observations_dropped_reprojection + stats.keypoints
+    if total and stats.observations_dropped_reprojection > 0.5 * total:
+        messages.append(
+            f"{stats.observations_dropped_reprojection} observations reproject more than {threshold:g} px "
+            "from their point with the frames' poses: is the model in the dataset's world frame?"
+        )
+
+
+def _provenance(
+    config: PrepareConfig, layout: str, counts: dict[str, int], extra: dict[str, Any]
+) -> dict:
+    import pycolmap
+
+    options = asdict(config)
+    return {
+        "source_dataset": str(Path(config.dataset).resolve()),
+        "format": layout,
+        "covis": config.covis,
+        "neighbours": config.neighbours,
+        "options": options,
+        "pycolmap_version": pycolmap.__version__,
+        "reloc_version": __version__,
+        "counts": counts,
+        "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        **{k: v for k, v in extra.items() if k != "counts"},
+    }
+
+
+def prepare_scene(
+    config: PrepareConfig, progress: bool = True, console: Console | None = None
+) -> PrepareSummary:
+    """Read ``config.dataset``, build neighbours and co-visibility, write ``config.out``."""
+    out = Path(config.out)
+    if out.is_dir():
+        raise ConfigError("--out is a folder; give a file name such as scene.h5", out)
+    t_start = time.perf_counter()
+    columns = (
+        TextColumn("[bold]{task.description:<12}"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console or Console(stderr=True), disable=not progress) as bar:
+        stages = _Stages(bar if progress else None)
+        messages: list[str] = []
+        extra: dict[str, Any] = {"counts": {}}
+        with stages.stage("read"):
+            frames, layout = _read_frames(config)
+        with stages.stage("neighbours"):
+            offsets, index = build_neighbours(frames, config.neighbours)
+        tracks = _tracks(config, frames, stages, messages, extra)
+        with stages.stage("covis"):
+            table, stats = covis_from_tracks(frames, tracks, config.max_reproj_error_px)
+        _check_dropped(stats, config.max_reproj_error_px, messages)
+        num_train = sum(f.split == "train" for f in frames)
+        counts = {
+            "frames": len(frames),
+            "frames_train": num_train,
+            "frames_test": len(frames) - num_train,
+            "neighbour_links": len(index),
+            "keypoints": stats.keypoints,
+            "observations": stats.observations,
+            "points": stats.points_kept,
+            "track_points_in": stats.points_in,
+            "observations_dropped_reprojection": stats.observations_dropped_reprojection,
+            "duplicate_observations": stats.duplicate_observations,
+            **extra["counts"],
+        }
+        scene = SceneData(
+            name=Path(config.dataset).resolve().name,
+            root=Path(config.dataset).resolve(),
+            frames=frames,
+            neighbour_offsets_F1=offsets,
+            neighbour_index=index,
+            covis=table,
+            provenance=_provenance(config, layout, counts, extra),
+        )
+        with stages.stage("write"):
+            save_scene(out, scene)
+    stages.seconds["total"] = time.perf_counter() - t_start
+    return _summary(out, frames, table, stats, counts, stages.seconds, config, extra, messages)
+
+
+def _summary(
+    out: Path,
+    frames: list[Frame],
+    table: CovisibilityTable,
+    stats: TrackStats,
+    counts: dict[str, int],
+    seconds: dict[str, float],
+    config: PrepareConfig,
+    extra: dict[str, Any],
+    messages: list[str],
+) -> PrepareSummary:
+    train = [i for i, f in enumerate(frames) if f.split == "train"]
+    per_frame = np.diff(table.kp_offsets_F1)[train] if train else np.zeros(0)
+    return PrepareSummary(
+        out=out,
+        frames_train=len(train),
+        frames_test=len(frames) - len(train),
+        sequences=len({f.sequence for f in frames}),
+        covis=config.covis,
+        keypoints=stats.keypoints,
+        keypoints_per_train_frame=float(per_frame.mean()) if len(per_frame) else 0.0,
+        observations=stats.observations,
+        points=stats.points_kept,
+        seconds=dict(seconds),
+        counts=counts,
+        reused=tuple(extra.get("reused", ())),
+        messages=tuple(messages),
+    )
