@@ -6,6 +6,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from _readers_fixtures import make_7scenes, write_image, write_matrix
 from reloc_cli.data.depth_check import depth_agreement
@@ -156,3 +158,34 @@ def test_sequence_folders_without_leading_zero_and_jpg(tmp_path):
     assert {f.sequence for f in frames} == {"seq-3", "seq-12"}
     assert all(f.depth_path is None for f in frames)
     assert {f.image_path.suffix for f in frames} == {".jpg", ".png"}
+
+
+@settings(
+    max_examples=10, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    layout=st.dictionaries(
+        st.integers(1, 20),
+        st.sets(st.integers(0, 999_999), min_size=1, max_size=3),
+        min_size=2,
+        max_size=4,
+    ),
+    data=st.data(),
+)
+def test_frames_sorted_deterministically(tmp_path_factory, layout, data):
+    """Any sequences / frame numbers: frames come back sorted by (sequence, index), twice alike."""
+    root = tmp_path_factory.mktemp("seven")
+    seqs = sorted(layout)
+    n_test = data.draw(st.integers(1, len(seqs) - 1))
+    rng = np.random.default_rng(0)
+    for seq in seqs:
+        for index in layout[seq]:
+            stem = root / f"seq-{seq:02d}" / f"frame-{index:06d}"
+            write_image(stem.with_name(stem.name + ".color.png"), 8, 6, rng)
+            write_matrix(stem.with_name(stem.name + ".pose.txt"), np.eye(4))
+    (root / "TestSplit.txt").write_text("".join(f"sequence{s}\n" for s in seqs[:n_test]))
+    (root / "TrainSplit.txt").write_text("".join(f"sequence{s}\n" for s in seqs[n_test:]))
+    frames = read_dataset(root)
+    keys = [(f.sequence, f.index) for f in frames]
+    assert keys == sorted((f"seq-{s:02d}", i) for s in seqs for i in layout[s])
+    assert [f.name for f in read_dataset(root)] == [f.name for f in frames]

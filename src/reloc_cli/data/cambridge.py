@@ -84,7 +84,7 @@ def _focals(root: Path, options: ReaderOptions) -> dict[str, float]:
 
 def _frame(root: Path, split: Split, split_path: Path, row, focals, options) -> Frame:
     number, name, cam_from_world = row
-    image_path = (root / name).resolve()
+    image_path = (root / name).absolute()
     if not image_path.is_file():
         raise InputError(f"image {name} not found at {image_path}", split_path, number)
     width, height = image_size(image_path)

@@ -141,7 +141,8 @@ def read_colmap(root: Path, options: ReaderOptions) -> list[Frame]:
     image_dir = _image_dir(root, model, options)
     reconstruction = _load(model)
     images = sorted(
-        (im for im in reconstruction.images.values() if im.has_pose), key=lambda im: im.name
+        (im for im in reconstruction.images.values() if getattr(im, "has_pose", True)),
+        key=lambda im: im.name,
     )
     tests = _test_names([im.name for im in images], options)
     K_of = {cid: _camera_K(cam, model) for cid, cam in reconstruction.cameras.items()}
@@ -173,7 +174,7 @@ def read_colmap(root: Path, options: ReaderOptions) -> list[Frame]:
         frames.append(
             Frame(
                 name=im.name,
-                image_path=image_path.resolve(),
+                image_path=image_path.absolute(),
                 world_from_cam=world_from_cam,
                 K=K,
                 width=width,

@@ -112,7 +112,7 @@ def _frame(split: Split, key: str, position: int, paths: dict, options: ReaderOp
     depth = paths.get("depth")
     return Frame(
         name=f"{split}/{key}",
-        image_path=image_path.resolve(),
+        image_path=image_path.absolute(),
         world_from_cam=read_world_from_cam(paths["poses"]),
         K=K,
         width=width,
@@ -120,7 +120,7 @@ def _frame(split: Split, key: str, position: int, paths: dict, options: ReaderOp
         split=split,
         sequence=prefix.group(1) if prefix else split,
         index=index if index is not None else position,
-        depth_path=depth.resolve() if depth is not None else None,
+        depth_path=depth.absolute() if depth is not None else None,
         depth_registered=True,
     )
 

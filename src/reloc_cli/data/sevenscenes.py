@@ -137,13 +137,13 @@ def _read_sequence(folder: Path, split: Split, registered: bool) -> list[dict]:
         records.append(
             {
                 "name": f"{folder.name}/{stem}",
-                "image_path": image_path.resolve(),
+                "image_path": image_path.absolute(),
                 "world_from_cam": read_world_from_cam(pose_path),
                 "size": image_size(image_path),
                 "split": split,
                 "sequence": folder.name,
                 "index": int(_FRAME_POSE.match(pose_path.name).group(1)),
-                "depth_path": depth_path.resolve() if depth_path.is_file() else None,
+                "depth_path": depth_path.absolute() if depth_path.is_file() else None,
                 "depth_registered": registered,
             }
         )
