@@ -125,8 +125,9 @@ def _read_sequence(folder: Path, split: Split, registered: bool) -> list[dict]:
     poses = sorted(p for p in folder.iterdir() if _FRAME_POSE.match(p.name))
     colours = {p.name.split(".")[0] for p in folder.glob("frame-*.color.*")}
     stems = {p.name.split(".")[0] for p in poses}
-    for orphan in sorted(colours - stems):
-        raise InputError("pose file missing for this image", folder / f"{orphan}.pose.txt")
+    orphans = sorted(colours - stems)
+    if orphans:
+        raise InputError("pose file missing for this image", folder / f"{orphans[0]}.pose.txt")
     if not poses:
         raise InputError("sequence has no frame-XXXXXX.pose.txt files", folder)
     records = []
