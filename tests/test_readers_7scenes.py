@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import cv2
 import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
@@ -11,6 +12,7 @@ from hypothesis import strategies as st
 
 from _readers_fixtures import make_7scenes, write_image, write_matrix
 from reloc_cli.data.depth_check import depth_agreement
+from reloc_cli.data.files import image_size
 from reloc_cli.data.images import SEVENSCENES_DEPTH_K, depth_intrinsics, load_depth_m, load_rgb
 from reloc_cli.data.read import ReaderOptions, detect_format, read_dataset
 from reloc_cli.errors import InputError
@@ -189,3 +191,21 @@ def test_frames_sorted_deterministically(tmp_path_factory, layout, data):
     keys = [(f.sequence, f.index) for f in frames]
     assert keys == sorted((f"seq-{s:02d}", i) for s in seqs for i in layout[s])
     assert [f.name for f in read_dataset(root)] == [f.name for f in frames]
+
+
+def test_header_sizes_match_decoded_images(stairs, tmp_path):
+    """image_size reads PNG/JPEG headers (baseline and progressive); other formats are decoded."""
+    rng = np.random.default_rng(3)
+    image = rng.integers(0, 256, (37, 53, 3), dtype=np.uint8)
+    paths = sorted(stairs.glob("seq-0*/frame-*.color.jpg"))[:3]
+    for name, params in [
+        ("p.jpg", [cv2.IMWRITE_JPEG_PROGRESSIVE, 1]),
+        ("b.jpg", []),
+        ("a.png", []),
+        ("c.bmp", []),
+    ]:
+        cv2.imwrite(str(tmp_path / name), image, params)
+        paths.append(tmp_path / name)
+    for path in paths:
+        decoded = cv2.imread(str(path))
+        assert image_size(path) == (decoded.shape[1], decoded.shape[0]), path
