@@ -1,1 +1,19 @@
-"""model."""
+"""Scene coordinate networks (output stride 8); see ``networks``."""
+
+from reloc_cli.model.networks import (
+    ARCHS,
+    OUTPUT_STRIDE,
+    ArchInfo,
+    CoordinateNet,
+    build_network,
+    count_parameters,
+)
+
+__all__ = [
+    "ARCHS",
+    "OUTPUT_STRIDE",
+    "ArchInfo",
+    "CoordinateNet",
+    "build_network",
+    "count_parameters",
+]

@@ -1,0 +1,129 @@
+"""Eq. 5-7 on an analytic image pair: a textured plane seen from two cameras."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from reloc_cli.losses.batch import PhotometricTargets
+from reloc_cli.losses.photometric import (
+    photometric_loss,
+    photometric_maps,
+    project_into_neighbour,
+    ssim_3x3,
+)
+
+F64 = torch.float64
+H, W = 24, 32  # the prediction grid, and the size both images are given at
+K_HW = torch.tensor([[27.0, 0.0, 15.2], [0.0, 29.0, 11.7], [0.0, 0.0, 1.0]], dtype=F64)
+PLANE_Z = 2.5  # the world plane z = 2.5 m, textured
+
+
+def rigid(omega: list[float], t: list[float]) -> torch.Tensor:
+    w = torch.tensor(omega, dtype=F64)
+    skew = torch.tensor([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], dtype=F64)
+    T = torch.eye(4, dtype=F64)
+    T[:3, :3] = torch.linalg.matrix_exp(skew)
+    T[:3, 3] = torch.tensor(t, dtype=F64)
+    return T
+
+
+WORLD_FROM_CAM1 = rigid([0.02, -0.03, 0.01], [0.0, 0.0, 0.0])
+WORLD_FROM_CAM2 = rigid([-0.03, 0.06, 0.02], [0.2, -0.08, 0.15])
+
+
+def texture(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """Smooth RGB in [0.1, 0.9] (periods about 1 m, i.e. 10 pixels at this scale)."""
+    tau = 2 * math.pi
+    r = 0.5 + 0.2 * torch.sin(tau * x / 1.1) + 0.15 * torch.cos(tau * y / 0.9)
+    g = 0.5 + 0.25 * torch.sin(tau * (x + y) / 1.3 + 1.0)
+    b = 0.5 + 0.2 * torch.cos(tau * x / 0.8 - 0.5) * torch.sin(tau * y / 1.2)
+    return torch.stack((r, g, b))
+
+
+def render(world_from_cam: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Image (3, H, W) and the world points seen at each pixel (3, H, W)."""
+    v, u = torch.meshgrid(torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij")
+    rays = torch.stack((u, v, torch.ones_like(u)), -1) @ torch.linalg.inv(K_HW).T
+    dirs = rays @ world_from_cam[:3, :3].T
+    centre = world_from_cam[:3, 3]
+    t = (PLANE_Z - centre[2]) / dirs[..., 2]
+    pts = centre + t[..., None] * dirs
+    return texture(pts[..., 0], pts[..., 1]), pts.permute(2, 0, 1)
+
+
+IMAGE1, POINTS1 = render(WORLD_FROM_CAM1)
+IMAGE2, _ = render(WORLD_FROM_CAM2)
+
+
+def targets(image=IMAGE1, neighbour=IMAGE2, world_from_neighbour=WORLD_FROM_CAM2):
+    return PhotometricTargets(
+        image_B3hw=image[None],
+        neighbour_image_B3hw=neighbour[None],
+        neighbour_K_B33=K_HW[None],
+        neighbour_cam_from_world_B44=torch.linalg.inv(world_from_neighbour)[None],
+    )
+
+
+def noisy(sigma: float, seed: int = 0) -> torch.Tensor:
+    g = torch.Generator().manual_seed(seed)
+    return POINTS1 + sigma * torch.randn(POINTS1.shape, generator=g, dtype=F64)
+
+
+def test_ssim_is_one_for_identical_images_and_less_otherwise():
+    torch.testing.assert_close(
+        ssim_3x3(IMAGE1[None], IMAGE1[None]), torch.ones(1, 3, H, W, dtype=F64)
+    )
+    assert ssim_3x3(IMAGE1[None], IMAGE2[None]).mean() < 0.9
+
+
+def test_the_pair_overlaps_mostly():
+    _, valid = project_into_neighbour(
+        POINTS1[None], K_HW[None], torch.linalg.inv(WORLD_FROM_CAM2)[None], 0.1
+    )
+    assert 0.6 < valid.double().mean() < 0.98  # some cells leave the neighbour: the mask matters
+
+
+def test_photo_is_near_zero_with_true_coordinates_and_grows_with_perturbed_ones():
+    at_truth = photometric_loss(POINTS1[None], targets())
+    losses = [photometric_loss(noisy(sigma)[None], targets()) for sigma in (0.05, 0.1, 0.2)]
+    assert at_truth < 0.01
+    assert losses[0] > 3 * at_truth
+    assert losses[0] < losses[1] < losses[2]
+
+
+def test_photo_is_exactly_zero_against_itself():
+    """Neighbour = the frame itself: projections land on pixel centres, sampling is exact."""
+    loss = photometric_loss(POINTS1[None], targets(IMAGE1, IMAGE1, WORLD_FROM_CAM1))
+    assert loss.abs() < 1e-12
+
+
+def test_cells_behind_or_outside_the_neighbour_are_masked_with_finite_gradients():
+    pred = POINTS1.clone()
+    pred[:, 0, :4] = torch.tensor([0.0, 0.0, -3.0], dtype=F64)[:, None]  # behind both cameras
+    pred[:, 1, :4] = WORLD_FROM_CAM2[:3, 3, None]  # at the neighbour's centre: z = 0
+    pred[:, 2, :4] = torch.tensor([40.0, 0.0, 2.5], dtype=F64)[:, None]  # far outside its view
+    pred.requires_grad_(True)
+    per_cell, valid = photometric_maps(pred[None], targets())
+    assert not valid[0, :3, :4].any()
+    assert (per_cell[0, :3, :4] == 0).all()
+    per_cell.sum().backward()
+    assert torch.isfinite(pred.grad).all()
+    assert (pred.grad[:, :3, :4] == 0).all()
+
+
+def test_photometric_gradcheck_float64():
+    h, w = 6, 8
+    pts = POINTS1[:, 8 : 8 + h, 10 : 10 + w] + 0.01
+    image = IMAGE1[:, 8 : 8 + h, 10 : 10 + w]
+    neighbour = IMAGE2[:, 8 : 8 + h, 10 : 10 + w]
+    # the crops' own K: shift the principal point
+    K = K_HW.clone()
+    K[0, 2] -= 10
+    K[1, 2] -= 8
+    t = PhotometricTargets(
+        image[None], neighbour[None], K[None], torch.linalg.inv(WORLD_FROM_CAM2)[None]
+    )
+    pts = pts[None].clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda p: photometric_loss(p, t), (pts,), atol=1e-5)
