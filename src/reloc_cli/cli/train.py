@@ -1,11 +1,221 @@
-"""`reloc train` (placeholder until its issue lands)."""
+"""`reloc train`: parse options into a TrainConfig, call train(), render a summary."""
 
 from __future__ import annotations
 
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
 import typer
+from rich.table import Table
+
+from reloc_cli.cli.common import console, err_console, handle_errors
+from reloc_cli.cli.options import DeviceOption, QuietOption, SceneFileArgument, SeedOption
+from reloc_cli.errors import ConfigError
+from reloc_cli.losses.spec import LOSS_SPEC_HELP, LOSS_SPECS
+from reloc_cli.model.networks import ARCHS
+from reloc_cli.training.config import RECIPES, build_config
+
+if TYPE_CHECKING:
+    from reloc_cli.training.loop import TrainResult
+
+INTERRUPTED_EXIT = 130
+
+_ARCHS_TEXT = "; ".join(f"{name} {info.parameters:,}" for name, info in ARCHS.items())
+
+HELP = f"""Train a scene coordinate network from RGB images and poses only.
+
+Defaults are the paper's settings (--recipe paper): Adam, lr 1e-4 halved at 30, 60, 70, 80 and 90% of --iterations (600K), batch 1, 640x480 input, random shifts of up to 8 px. --recipe fast sets a CPU-friendly preset (see docs/training.md); any option given explicitly wins over the recipe.
+
+The run folder gets checkpoint.pt, config.json and metrics.jsonl. Ctrl-C saves a checkpoint (exit code 130); --resume continues the run exactly.
+
+Architectures (output stride 8) and their parameter counts: {_ARCHS_TEXT}.
+
+Example: reloc train scene.h5 --out run/ --loss ang+multi --arch half --image-height 240 --iterations 20000 --device cpu --threads 2
+"""
+
+
+def parse_crop_size(text: str | None) -> tuple[int, int] | None:
+    """``160x120`` -> (160, 120) (width x height)."""
+    if text is None:
+        return None
+    parts = text.lower().split("x")
+    if len(parts) != 2 or not all(p.strip().isdigit() for p in parts):
+        raise ConfigError(f"--crop-size must look like 160x120 (width x height), got {text!r}")
+    return int(parts[0]), int(parts[1])
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("train", help="Not implemented yet.")
-    def _cmd() -> None:
-        raise typer.Exit(code=2)
+    @app.command("train", help=HELP)
+    @handle_errors
+    def train_cmd(
+        scene: SceneFileArgument,
+        out: Annotated[Path, typer.Option("--out", help="Run folder to write.", file_okay=False)],
+        loss: Annotated[
+            str | None,
+            typer.Option(
+                "--loss",
+                help=f"Loss spec, one of {', '.join(LOSS_SPECS)} ({LOSS_SPEC_HELP}). (default: ang)",
+            ),
+        ] = None,
+        arch: Annotated[
+            str | None, typer.Option("--arch", help=f"Network: {', '.join(ARCHS)}. (paper: dsacpp)")
+        ] = None,
+        iterations: Annotated[
+            int | None, typer.Option("--iterations", help="Optimiser steps. (paper: 600000)")
+        ] = None,
+        lr: Annotated[
+            float | None, typer.Option("--lr", help="Learning rate. (paper: 1e-4)")
+        ] = None,
+        lr_schedule: Annotated[
+            str | None,
+            typer.Option(
+                "--lr-schedule", help="step (halve at 30/60/70/80/90%) or cosine. (paper: step)"
+            ),
+        ] = None,
+        warmup_iterations: Annotated[
+            int | None,
+            typer.Option("--warmup-iterations", help="Linear lr warm-up steps. (paper: 0)"),
+        ] = None,
+        batch_size: Annotated[
+            int | None, typer.Option("--batch-size", help="Frames per step. (paper: 1)")
+        ] = None,
+        crop_size: Annotated[
+            str | None,
+            typer.Option(
+                "--crop-size", help="Random crops WxH (multiples of 8), e.g. 160x120. (paper: none)"
+            ),
+        ] = None,
+        crops_per_frame: Annotated[
+            int | None,
+            typer.Option("--crops-per-frame", help="Crops per frame per step. (paper: 1)"),
+        ] = None,
+        image_height: Annotated[
+            int | None,
+            typer.Option(
+                "--image-height",
+                help="Training input height (multiple of 8); K is scaled. (paper: 480)",
+            ),
+        ] = None,
+        init_iterations: Annotated[
+            int | None,
+            typer.Option(
+                "--init-iterations",
+                help="rep+init: constant-depth steps. (default: a third of --iterations)",
+            ),
+        ] = None,
+        init_depth: Annotated[
+            float | None,
+            typer.Option("--init-depth", help="rep+init target depth, metres. (default: 3.0)"),
+        ] = None,
+        lambda_multi: Annotated[
+            float | None,
+            typer.Option("--lambda-multi", help="Weight of the multi-view term. (default: 60)"),
+        ] = None,
+        lambda_photo: Annotated[
+            float | None,
+            typer.Option("--lambda-photo", help="Weight of the photometric term. (default: 20)"),
+        ] = None,
+        recipe: Annotated[
+            str | None,
+            typer.Option(
+                "--recipe",
+                help=f"Preset: {', '.join(RECIPES)}. (default: paper; on --resume: the run's)",
+            ),
+        ] = None,
+        device: DeviceOption = None,  # type: ignore[assignment]
+        seed: SeedOption = None,  # type: ignore[assignment]
+        threads: Annotated[
+            int | None, typer.Option("--threads", help="Torch CPU threads. (default: torch's)")
+        ] = None,
+        log_every: Annotated[
+            int | None,
+            typer.Option("--log-every", help="Steps between metrics.jsonl lines. (default: 100)"),
+        ] = None,
+        checkpoint_every: Annotated[
+            int | None,
+            typer.Option("--checkpoint-every", help="Steps between checkpoints. (default: 5000)"),
+        ] = None,
+        resume: Annotated[
+            bool,
+            typer.Option("--resume", help="Continue the run in --out (its options unless given)."),
+        ] = False,
+        quiet: QuietOption = False,
+    ) -> None:
+        from reloc_cli.training.loop import train
+
+        config = build_config(
+            scene,
+            out,
+            recipe=recipe,
+            resume=resume,
+            loss=loss,
+            arch=arch,
+            iterations=iterations,
+            lr=lr,
+            lr_schedule=lr_schedule,
+            warmup_iterations=warmup_iterations,
+            batch_size=batch_size,
+            crop_size=parse_crop_size(crop_size),
+            crops_per_frame=crops_per_frame,
+            image_height=image_height,
+            init_iterations=init_iterations,
+            init_depth=init_depth,
+            lambda_multi=lambda_multi,
+            lambda_photo=lambda_photo,
+            device=device,
+            seed=seed,
+            threads=threads,
+            log_every=log_every,
+            checkpoint_every=checkpoint_every,
+        )
+        try:
+            result = train(config, progress=not quiet)
+        except KeyboardInterrupt:
+            err_console.print("[yellow]interrupted before training started; nothing was saved[/]")
+            raise typer.Exit(code=INTERRUPTED_EXIT) from None
+        console.print(summary_table(result))
+        if result.interrupted:
+            saved = result.checkpoint_iteration
+            err_console.print(
+                f"[yellow]interrupted at iteration {result.iteration}[/]; checkpoint at iteration "
+                f"{saved} in {result.checkpoint}; continue with: reloc train {scene} --out {out} --resume",
+                highlight=False,
+                soft_wrap=True,
+            )
+            raise typer.Exit(code=INTERRUPTED_EXIT)
+
+
+def summary_table(result: TrainResult) -> Table:
+    """The run's summary as a rich table."""
+    c, m = result.config, result.final_metrics
+    table = Table(title="reloc train", show_header=False)
+    table.add_column("", style="bold")
+    table.add_column("")
+    w, h = result.image_size
+    sw, sh = result.sample_size
+    frames = f"{result.num_train_frames}"
+    if result.frames_left_out:
+        frames += f" ({result.frames_left_out} without neighbours left out)"
+    rows = [
+        ("run folder", str(result.run_dir)),
+        ("loss / recipe", f"{c.loss} / {c.recipe}"),
+        ("network", f"{c.arch} ({result.num_parameters:,} parameters)"),
+        ("input", f"{w}x{h}" + ("" if (sw, sh) == (w, h) else f", crops {sw}x{sh}")),
+        ("training frames", frames),
+        ("iterations", f"{result.iteration:,} / {c.iterations:,}"),
+        (
+            "this run",
+            f"{result.steps_this_run:,} steps in {result.wall_s:.1f} s "
+            f"({result.iterations_per_s:.2f} it/s)",
+        ),
+    ]
+    if "loss" in m:
+        rows.append(("final loss", f"{m['loss']:.4g}"))
+    if "valid_share" in m:
+        rows.append(("valid share", f"{100 * m['valid_share']:.1f}% (in front, within 10 px)"))
+    if "median_reprojection_px" in m:
+        rows.append(("median reprojection", f"{m['median_reprojection_px']:.1f} px"))
+    rows.append(("checkpoint", str(result.checkpoint)))
+    for name, value in rows:
+        table.add_row(name, value, style=None)
+    return table

@@ -107,7 +107,8 @@ class TrainConfig:
         d = dataclasses.asdict(self)
         d["scene_path"] = str(self.scene_path)
         d["out_dir"] = str(self.out_dir)
-        return d
+        # JSON-native values, so a dict read back from JSON compares equal
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()}
 
     def to_json(self) -> str:
         return json.dumps(self.to_dict(), indent=2, sort_keys=True)
@@ -134,6 +135,11 @@ def _require(ok: bool, message: str) -> None:
 
 def validate(c: TrainConfig) -> None:
     """Raise ConfigError for options that cannot work (checked when a config is built)."""
+    from reloc_cli.losses.spec import parse_loss_spec
+    from reloc_cli.model.networks import ARCHS
+
+    parse_loss_spec(c.loss)  # ConfigError listing the valid specs
+    _require(c.arch in ARCHS, f"unknown architecture {c.arch!r}; choose one of {', '.join(ARCHS)}")
     _require(c.iterations >= 1, f"--iterations must be at least 1, got {c.iterations}")
     _require(c.lr > 0, f"--lr must be positive, got {c.lr}")
     _require(
@@ -205,10 +211,30 @@ def recipe_overrides(name: str) -> dict[str, Any]:
 
 
 def build_config(
-    scene_path: Path, out_dir: Path, recipe: str = "paper", **explicit: Any
+    scene_path: Path,
+    out_dir: Path,
+    recipe: str | None = None,
+    resume: bool = False,
+    **explicit: Any,
 ) -> TrainConfig:
-    """A config from a recipe plus explicit options (which win). None values are ignored."""
-    options = {**recipe_overrides(recipe), **{k: v for k, v in explicit.items() if v is not None}}
+    """A config from a recipe plus explicit options (which win; None values are ignored).
+
+    A new run starts from ``recipe`` (default ``paper``). With ``resume`` the base is
+    the config stored in ``out_dir``'s checkpoint (plus ``recipe``'s options when one
+    is named), so ``--resume`` alone continues a run as it was started.
+    """
+    given = {k: v for k, v in explicit.items() if v is not None}
+    if resume:
+        from reloc_cli.training.checkpoint import stored_config
+
+        base = stored_config(Path(out_dir)).to_dict()
+        base.update(recipe_overrides(recipe) if recipe else {})
+        if recipe:
+            base["recipe"] = recipe
+        base.update(given, scene_path=str(scene_path), out_dir=str(out_dir), resume=True)
+        return TrainConfig.from_dict(base)
+    recipe = recipe or "paper"
+    options = {**recipe_overrides(recipe), **given}
     return TrainConfig(scene_path=Path(scene_path), out_dir=Path(out_dir), recipe=recipe, **options)
 
 

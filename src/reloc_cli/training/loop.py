@@ -1,0 +1,411 @@
+"""The training loop: ``train(config) -> TrainResult``.
+
+One step: draw a batch (``sampler``), predict world coordinates, ``compute_loss``
+for the loss spec (stage ``init`` for the first ``init_iterations`` of ``rep+init``,
+else ``main``), backward, Adam step at the schedule's lr (``schedule``).
+
+- Output offset: the network adds the mean training camera centre to its output,
+  so an untrained net predicts points near the cameras rather than at the world
+  origin, which may be far away (DSAC* does the same without depth).
+- Randomness: two torch.Generators derived from ``seed`` (network initialisation
+  and sampling); the global RNG is neither seeded nor used. On the CPU with the
+  same thread count a run is reproducible bit for bit, and resume is exact.
+- ``threads`` sets torch's CPU thread count for the duration of train() only.
+- Ctrl-C: the first SIGINT lets the current step finish, writes a checkpoint and
+  returns with ``interrupted=True``; a second one stops at once (the last
+  checkpoint is kept).
+- A NaN or inf loss raises TrainingDiverged before the step is applied; the last
+  checkpoint on disk is left as it was. A checkpoint is never written from
+  non-finite weights.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from reloc_cli.devices import resolve_device
+from reloc_cli.errors import CheckpointError, ConfigError, TrainingDiverged
+from reloc_cli.losses.combined import LossOptions, compute_loss
+from reloc_cli.losses.spec import LossSpec, parse_loss_spec
+from reloc_cli.model.networks import CoordinateNet, build_network, count_parameters
+from reloc_cli.scene.data import SceneData
+from reloc_cli.scene.io import load_scene
+from reloc_cli.training import checkpoint as ckpt
+from reloc_cli.training.config import RESUMABLE_CHANGES, TrainConfig, config_changes
+from reloc_cli.training.metrics_log import (
+    METRICS_NAME,
+    MetricsWindow,
+    append_metrics,
+    truncate_after,
+)
+from reloc_cli.training.progress import TrainProgress
+from reloc_cli.training.sampler import FrameSampler, SamplerOptions
+from reloc_cli.training.schedule import learning_rate
+
+
+@dataclass(frozen=True)
+class TrainResult:
+    """What a call to train() did.
+
+    iteration: steps completed in total (a resumed run counts the earlier ones);
+    steps_this_run: steps taken by this call; wall_s / iterations_per_s: this call's
+    training time (preloading excluded); final_metrics: means over the last log
+    window; interrupted: stopped by Ctrl-C (a checkpoint was written).
+    """
+
+    run_dir: Path
+    checkpoint: Path
+    iteration: int
+    steps_this_run: int
+    wall_s: float
+    iterations_per_s: float
+    final_metrics: dict[str, float]
+    num_parameters: int
+    image_size: tuple[int, int]
+    sample_size: tuple[int, int]
+    num_train_frames: int
+    frames_left_out: int
+    interrupted: bool
+    checkpoint_iteration: int | None
+    config: TrainConfig
+
+
+@dataclass
+class TrainingRun:
+    """The live state of a run (what a checkpoint captures)."""
+
+    config: TrainConfig
+    spec: LossSpec
+    device: torch.device
+    net: CoordinateNet
+    optimizer: torch.optim.Adam
+    sampler: FrameSampler
+    meta: ckpt.RunMetadata
+    loss_options: LossOptions
+    iteration: int = 0
+    last_checkpoint: int | None = None
+    stepping: bool = False  # inside optimizer.step: the weights are half updated
+    timings: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def checkpoint_file(self) -> Path:
+        return Path(self.config.out_dir) / ckpt.CHECKPOINT_NAME
+
+    def stage(self, iteration: int) -> str:
+        if self.spec.init and iteration < self.config.resolved_init_iterations:
+            return "init"
+        return "main"
+
+
+class _NonFiniteLoss(Exception):
+    def __init__(self, value: float, stage: str) -> None:
+        super().__init__(value)
+        self.value = value
+        self.stage = stage
+
+
+def _derived_seeds(seed: int) -> tuple[int, int]:
+    """Independent seeds for initialisation and sampling, from one user seed."""
+    init, sample = np.random.SeedSequence(seed).spawn(2)
+    return int(init.generate_state(1)[0]), int(sample.generate_state(1)[0])
+
+
+def mean_camera_centre(scene: SceneData) -> tuple[float, float, float]:
+    centres = np.stack(
+        [scene.frames[int(f)].world_from_cam[:3, 3] for f in scene.split_indices("train")]
+    )
+    c = centres.mean(axis=0)
+    return float(c[0]), float(c[1]), float(c[2])
+
+
+def _check_run_dir(config: TrainConfig) -> None:
+    file = Path(config.out_dir) / ckpt.CHECKPOINT_NAME
+    if config.resume and not file.is_file():
+        raise CheckpointError("nothing to resume: no checkpoint in the run folder", file)
+    if not config.resume and file.exists():
+        raise ConfigError(
+            f"the run folder {config.out_dir} already holds a checkpoint; pass --resume to "
+            f"continue it or choose another --out"
+        )
+    if Path(config.out_dir).exists() and not Path(config.out_dir).is_dir():
+        raise ConfigError(f"--out {config.out_dir} is a file, expected a folder")
+
+
+def setup_run(config: TrainConfig, progress: TrainProgress | None = None) -> TrainingRun:
+    """Load the scene, build the network, optimiser and sampler (resuming if asked)."""
+    spec = parse_loss_spec(config.loss)
+    device = resolve_device(config.device)
+    _check_run_dir(config)
+    scene = load_scene(config.scene_path)
+    init_seed, sample_seed = _derived_seeds(config.seed)
+    offset = mean_camera_centre(scene) if len(scene.split_indices("train")) else (0.0, 0.0, 0.0)
+    net = build_network(config.arch, output_offset_3=offset, generator=init_seed).to(device)
+    options = SamplerOptions(
+        image_height=config.image_height,
+        batch_size=config.batch_size,
+        crop_size=config.crop_size,
+        crops_per_frame=config.crops_per_frame,
+        max_shift=config.max_shift,
+        multi=spec.multi,
+        photo=spec.photo,
+    )
+    on_frame = progress.start_loading(len(scene.split_indices("train"))) if progress else None
+    sampler = FrameSampler(
+        scene, options, device, torch.Generator().manual_seed(sample_seed), on_frame
+    )
+    optimizer = torch.optim.Adam(
+        net.parameters(), lr=config.lr, betas=config.adam_betas, eps=config.adam_eps
+    )
+    meta = ckpt.RunMetadata(
+        arch=config.arch,
+        image_height=sampler.height,
+        image_width=sampler.width,
+        output_offset=offset,
+        scene_name=scene.name,
+        loss_spec=config.loss,
+        num_train_frames=len(sampler.train_index),
+    )
+    loss_options = LossOptions(
+        lambda_multi=config.lambda_multi,
+        lambda_photo=config.lambda_photo,
+        init_depth=config.init_depth,
+    )
+    run = TrainingRun(config, spec, device, net, optimizer, sampler, meta, loss_options)
+    if config.resume:
+        _restore(run)
+    return run
+
+
+def _restore(run: TrainingRun) -> None:
+    payload = ckpt.read_checkpoint(run.checkpoint_file, map_location="cpu")
+    stored = TrainConfig.from_dict(payload["config"])
+    changed = [k for k in config_changes(stored, run.config) if k not in RESUMABLE_CHANGES]
+    if changed:
+        raise ConfigError(
+            f"cannot resume with other options than the run was started with: "
+            f"{', '.join(changed)} differ (see {run.config.out_dir}/config.json)"
+        )
+    meta = ckpt.RunMetadata.from_dict(payload["meta"])
+    if (meta.scene_name, meta.num_train_frames) != (run.meta.scene_name, run.meta.num_train_frames):
+        raise ConfigError(
+            f"the run was trained on scene {meta.scene_name!r} ({meta.num_train_frames} training "
+            f"frames), not on {run.meta.scene_name!r} ({run.meta.num_train_frames})"
+        )
+    try:
+        run.net.load_state_dict(payload["model"], strict=True)
+        run.optimizer.load_state_dict(payload["optimizer"])
+        run.sampler.load_state_dict(payload["sampler"])
+    except (RuntimeError, KeyError, ValueError) as exc:
+        raise CheckpointError(
+            f"checkpoint does not fit this run: {exc}", run.checkpoint_file
+        ) from exc
+    run.iteration = int(payload["iteration"])
+    run.last_checkpoint = run.iteration
+    truncate_after(Path(run.config.out_dir) / METRICS_NAME, run.iteration)
+
+
+def train_step(run: TrainingRun, timings: dict[str, float] | None = None) -> dict[str, float]:
+    """One optimiser step; returns compute_loss's metrics plus ``lr``.
+
+    ``timings`` (optional) accumulates seconds spent in sample / forward / loss /
+    backward / optimizer (the benchmark reads it; synchronises on CUDA).
+    """
+    clock = _Clock(run.device, timings)
+    it = run.iteration
+    lr = learning_rate(run.config, it)
+    for group in run.optimizer.param_groups:
+        group["lr"] = lr
+    stage = run.stage(it)
+    batch = run.sampler.sample()
+    clock.lap("sample")
+    pred_world_B3hw = run.net(batch.image_B3HW)
+    clock.lap("forward")
+    loss, metrics = compute_loss(run.spec, pred_world_B3hw, batch, run.loss_options, stage=stage)
+    clock.lap("loss")
+    value = float(loss.detach())
+    if not np.isfinite(value):
+        raise _NonFiniteLoss(value, stage)
+    run.optimizer.zero_grad(set_to_none=True)
+    loss.backward()
+    clock.lap("backward")
+    if run.config.grad_clip_norm is not None:
+        torch.nn.utils.clip_grad_norm_(run.net.parameters(), run.config.grad_clip_norm)
+    run.stepping = True
+    run.optimizer.step()
+    run.iteration = it + 1
+    run.stepping = False
+    clock.lap("optimizer")
+    return {**metrics, "lr": lr}
+
+
+class _Clock:
+    def __init__(self, device: torch.device, timings: dict[str, float] | None) -> None:
+        self.timings = timings
+        self.sync = device.type == "cuda" and timings is not None
+        self.t = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        if self.timings is None:
+            return
+        if self.sync:
+            torch.cuda.synchronize()
+        now = time.perf_counter()
+        self.timings[name] = self.timings.get(name, 0.0) + now - self.t
+        self.t = now
+
+
+def save(
+    run: TrainingRun, sampler_state: dict[str, torch.Tensor], metrics: dict[str, float]
+) -> None:
+    """Write run/checkpoint.pt for the current iteration (never from non-finite weights)."""
+    for name, tensor in run.net.state_dict().items():
+        if tensor.is_floating_point() and not torch.isfinite(tensor).all():
+            raise TrainingDiverged(
+                f"weights became non-finite ({name}) at iteration {run.iteration}; "
+                f"{_kept(run)}; lower --lr"
+            )
+    ckpt.save_checkpoint(
+        run.checkpoint_file,
+        model_state=run.net.state_dict(),
+        optimizer_state=run.optimizer.state_dict(),
+        sampler_state=sampler_state,
+        iteration=run.iteration,
+        config=run.config,
+        meta=run.meta,
+        metrics=metrics,
+    )
+    run.last_checkpoint = run.iteration
+
+
+def _kept(run: TrainingRun) -> str:
+    if run.last_checkpoint is None:
+        return "no checkpoint had been written yet"
+    return f"the last good checkpoint (iteration {run.last_checkpoint}) is kept in {run.checkpoint_file}"
+
+
+@contextlib.contextmanager
+def _torch_threads(threads: int | None) -> Iterator[None]:
+    if threads is None:
+        yield
+        return
+    previous = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(previous)
+
+
+@contextlib.contextmanager
+def _deferred_sigint() -> Iterator[dict[str, bool]]:
+    """Turn the first Ctrl-C into a flag checked between steps; a second one interrupts."""
+    flag = {"stop": False}
+    if threading.current_thread() is not threading.main_thread():
+        yield flag
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        if flag["stop"]:
+            raise KeyboardInterrupt
+        flag["stop"] = True
+
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield flag
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def train(config: TrainConfig, progress: bool = True) -> TrainResult:
+    """Train (or resume) a run; see the module docstring. Raises RelocError subclasses."""
+    with _torch_threads(config.threads):
+        bar = TrainProgress(enabled=progress)
+        with bar:
+            run = setup_run(config, bar)
+            ckpt.write_config_json(config.out_dir, config, run.meta)
+            return _loop(run, bar)
+
+
+def _loop(run: TrainingRun, bar: TrainProgress) -> TrainResult:
+    config = run.config
+    log_path = Path(config.out_dir) / METRICS_NAME
+    window, last_means = MetricsWindow(), {}
+    start_iteration, interrupted = run.iteration, False
+    bar.start_training(config.iterations, run.iteration)
+    t0 = time.perf_counter()
+    with _deferred_sigint() as sigint:
+        while run.iteration < config.iterations:
+            sampler_state = run.sampler.state_dict()  # the state before this step's draws
+            try:
+                metrics = train_step(run)
+            except _NonFiniteLoss as exc:
+                raise TrainingDiverged(
+                    f"the loss became {exc.value} at iteration {run.iteration + 1} "
+                    f"({exc.stage} stage); training stopped, {_kept(run)}. "
+                    f"Try a lower --lr or check the scene's poses"
+                ) from None
+            except KeyboardInterrupt:
+                # a second Ctrl-C (or one outside the main thread). Before
+                # optimizer.step the weights still match sampler_state; inside it
+                # they are half updated and the last checkpoint is kept instead.
+                if not run.stepping:
+                    save(run, sampler_state, window.means() or last_means)
+                interrupted = True
+                break
+            window.add(metrics)
+            bar.advance(metrics)
+            done = run.iteration
+            if done % config.log_every == 0 or done == config.iterations:
+                last_means = _log(log_path, run, window, time.perf_counter() - t0)
+            if done % config.checkpoint_every == 0 or done == config.iterations:
+                save(run, run.sampler.state_dict(), last_means)
+            if sigint["stop"]:
+                if run.last_checkpoint != done:
+                    save(run, run.sampler.state_dict(), window.means() or last_means)
+                interrupted = True
+                break
+    wall = time.perf_counter() - t0
+    steps = run.iteration - start_iteration
+    if window.count:
+        last_means = window.means()
+    return TrainResult(
+        run_dir=Path(config.out_dir),
+        checkpoint=run.checkpoint_file,
+        iteration=run.iteration,
+        steps_this_run=steps,
+        wall_s=wall,
+        iterations_per_s=steps / wall if wall > 0 else 0.0,
+        final_metrics=last_means,
+        num_parameters=count_parameters(run.net),
+        image_size=(run.sampler.width, run.sampler.height),
+        sample_size=run.sampler.sample_size,
+        num_train_frames=len(run.sampler.train_index),
+        frames_left_out=run.sampler.frames_left_out,
+        interrupted=interrupted,
+        checkpoint_iteration=run.last_checkpoint,
+        config=config,
+    )
+
+
+def _log(path: Path, run: TrainingRun, window: MetricsWindow, wall_s: float) -> dict[str, float]:
+    means = window.means()
+    record = {
+        "iteration": run.iteration,
+        "stage": run.stage(run.iteration - 1),
+        "wall_s": round(wall_s, 3),
+        "samples": window.count,
+        **means,
+    }
+    append_metrics(path, record)
+    window.reset()
+    return means

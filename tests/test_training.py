@@ -1,0 +1,240 @@
+"""The training loop on a tiny analytic scene: every loss learns, resume is exact,
+NaN stops cleanly, Ctrl-C saves, randomness is seeded and local."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import os
+import signal
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+
+from reloc_cli.errors import CheckpointError, ConfigError, TrainingDiverged
+from reloc_cli.losses.spec import LOSS_SPECS
+from reloc_cli.training import loop
+from reloc_cli.training.checkpoint import load_inference_model, read_checkpoint
+from reloc_cli.training.config import TrainConfig
+from reloc_cli.training.loop import mean_camera_centre, train
+from reloc_cli.training.metrics_log import read_metrics
+from test_training_scene import BoxScene, build_box_scene
+
+
+@pytest.fixture(scope="module")
+def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
+    return build_box_scene(tmp_path_factory.mktemp("box"), width=64, height=48)
+
+
+def tiny(box: BoxScene, out: Path, **kw: Any) -> TrainConfig:
+    options: dict[str, Any] = {
+        "loss": "ang",
+        "arch": "tiny",
+        "iterations": 12,
+        "image_height": 48,
+        "lr": 1e-3,
+        "device": "cpu",
+        "threads": 1,
+        "log_every": 4,
+        "checkpoint_every": 5,
+        "seed": 0,
+    }
+    options.update(kw)
+    return TrainConfig(scene_path=box.path, out_dir=out, **options)
+
+
+def weights(run_dir: Path) -> dict[str, torch.Tensor]:
+    return read_checkpoint(run_dir)["model"]
+
+
+def assert_same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> None:
+    assert a.keys() == b.keys()
+    for name in a:
+        assert torch.equal(a[name], b[name]), name
+
+
+class LossHook:
+    """Wraps compute_loss; ``on_call(n, loss)`` may replace the loss or raise."""
+
+    def __init__(self, monkeypatch: pytest.MonkeyPatch, on_call: Any) -> None:
+        self.calls = 0
+        self.original = loop.compute_loss
+        self.on_call = on_call
+        monkeypatch.setattr(loop, "compute_loss", self)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        self.calls += 1
+        loss, metrics = self.original(*args, **kwargs)
+        return self.on_call(self.calls, loss), metrics
+
+
+@pytest.mark.parametrize("spec", LOSS_SPECS)
+def test_every_loss_lowers_its_loss(box: BoxScene, tmp_path: Path, spec: str) -> None:
+    config = tiny(
+        box, tmp_path / "run", loss=spec, iterations=120, log_every=20, init_iterations=60
+    )
+    result = train(config, progress=False)
+    assert result.iteration == 120 and not result.interrupted
+    records = read_metrics(tmp_path / "run" / "metrics.jsonl")
+    assert [r["iteration"] for r in records] == list(range(20, 121, 20))
+    for stage in {r["stage"] for r in records}:
+        losses = [r["loss"] for r in records if r["stage"] == stage]
+        assert losses[-1] < 0.9 * losses[0], (stage, losses)
+    if spec == "rep+init":
+        assert [r["stage"] for r in records] == ["init"] * 3 + ["main"] * 3
+
+
+def test_run_folder_contents(box: BoxScene, tmp_path: Path) -> None:
+    config = tiny(box, tmp_path / "run", loss="ang+multi")
+    result = train(config, progress=False)
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert TrainConfig.from_dict(stored["config"]) == config
+    assert stored["meta"]["image_width"] == 64 and stored["meta"]["image_height"] == 48
+    payload = torch.load(result.checkpoint, weights_only=True)
+    assert payload["iteration"] == 12
+    assert json.loads(payload["config_json"]) == config.to_dict()
+    assert payload["meta"]["output_offset"] == pytest.approx(list(mean_camera_centre(box.scene)))
+    assert (
+        payload["meta"]["scene_name"] == "box-room" and payload["meta"]["loss_spec"] == "ang+multi"
+    )
+
+
+def test_resume_after_interrupt_gives_the_same_weights(
+    box: BoxScene, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # every source of randomness on: shifts, crops, multi-view draws, neighbours
+    kw = {"loss": "ang+multi+photo", "batch_size": 2, "crop_size": (32, 24), "crops_per_frame": 2}
+    train(tiny(box, tmp_path / "straight", **kw), progress=False)
+
+    def interrupt(n: int, loss: torch.Tensor) -> torch.Tensor:
+        if n == 8:
+            raise KeyboardInterrupt
+        return loss
+
+    hook = LossHook(monkeypatch, interrupt)
+    first = train(tiny(box, tmp_path / "resumed", **kw), progress=False)
+    assert first.interrupted and first.iteration == 7 and first.checkpoint_iteration == 7
+    assert read_checkpoint(tmp_path / "resumed")["iteration"] == 7
+    hook.on_call = lambda n, loss: loss
+    second = train(tiny(box, tmp_path / "resumed", resume=True, **kw), progress=False)
+    assert second.iteration == 12 and second.steps_this_run == 5
+    assert_same_weights(weights(tmp_path / "straight"), weights(tmp_path / "resumed"))
+    # metrics logged after the checkpoint were dropped and logged again: no duplicates
+    straight = read_metrics(tmp_path / "straight" / "metrics.jsonl")
+    resumed = read_metrics(tmp_path / "resumed" / "metrics.jsonl")
+    assert [r["iteration"] for r in resumed] == [r["iteration"] for r in straight]
+
+
+def test_sigint_finishes_the_step_saves_and_resumes(
+    box: BoxScene, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    train(tiny(box, tmp_path / "straight", loss="ang+multi"), progress=False)
+
+    def ctrl_c(n: int, loss: torch.Tensor) -> torch.Tensor:
+        if n == 6:
+            os.kill(os.getpid(), signal.SIGINT)
+        return loss
+
+    hook = LossHook(monkeypatch, ctrl_c)
+    handler_before = signal.getsignal(signal.SIGINT)
+    first = train(tiny(box, tmp_path / "resumed", loss="ang+multi"), progress=False)
+    assert signal.getsignal(signal.SIGINT) is handler_before  # restored
+    assert first.interrupted and first.iteration == 6 and first.checkpoint_iteration == 6
+    hook.on_call = lambda n, loss: loss
+    train(tiny(box, tmp_path / "resumed", loss="ang+multi", resume=True), progress=False)
+    assert_same_weights(weights(tmp_path / "straight"), weights(tmp_path / "resumed"))
+
+
+def test_nan_loss_stops_and_keeps_the_last_good_checkpoint(
+    box: BoxScene, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    LossHook(monkeypatch, lambda n, loss: loss * float("nan") if n == 8 else loss)
+    with pytest.raises(TrainingDiverged) as info:
+        train(tiny(box, tmp_path / "run"), progress=False)
+    message = str(info.value)
+    assert "nan" in message and "iteration 8" in message
+    assert "last good checkpoint (iteration 5)" in message
+    payload = torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)
+    assert payload["iteration"] == 5
+    assert all(torch.isfinite(t).all() for t in payload["model"].values())
+    model = load_inference_model(tmp_path / "run", torch.device("cpu"))
+    assert model.iteration == 5
+
+
+def test_inf_before_any_checkpoint_says_so(
+    box: BoxScene, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    LossHook(monkeypatch, lambda n, loss: loss * float("inf") if n == 2 else loss)
+    with pytest.raises(TrainingDiverged, match="no checkpoint had been written yet"):
+        train(tiny(box, tmp_path / "run"), progress=False)
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+
+
+def test_seeded_reproducible_and_no_global_side_effects(box: BoxScene, tmp_path: Path) -> None:
+    threads = torch.get_num_threads()
+    rng_state = torch.get_rng_state()
+    train(tiny(box, tmp_path / "a", iterations=6, threads=2), progress=False)
+    assert torch.get_num_threads() == threads
+    assert torch.equal(torch.get_rng_state(), rng_state)
+    train(tiny(box, tmp_path / "b", iterations=6, threads=2), progress=False)
+    assert_same_weights(weights(tmp_path / "a"), weights(tmp_path / "b"))
+    train(tiny(box, tmp_path / "c", iterations=6, threads=2, seed=1), progress=False)
+    a, c = weights(tmp_path / "a"), weights(tmp_path / "c")
+    assert any(not torch.equal(a[k], c[k]) for k in a)
+
+
+def test_run_folder_rules(box: BoxScene, tmp_path: Path) -> None:
+    with pytest.raises(CheckpointError, match="nothing to resume"):
+        train(tiny(box, tmp_path / "run", resume=True), progress=False)
+    train(tiny(box, tmp_path / "run", iterations=4), progress=False)
+    with pytest.raises(ConfigError, match="--resume"):
+        train(tiny(box, tmp_path / "run", iterations=4), progress=False)
+    with pytest.raises(ConfigError, match="lr"):
+        train(tiny(box, tmp_path / "run", iterations=8, lr=5e-4, resume=True), progress=False)
+    # a longer run continues the same one (iterations may change on resume)
+    result = train(tiny(box, tmp_path / "run", iterations=8, resume=True), progress=False)
+    assert result.iteration == 8 and result.steps_this_run == 4
+
+
+def test_inference_model_matches_the_checkpoint(box: BoxScene, tmp_path: Path) -> None:
+    result = train(tiny(box, tmp_path / "run", iterations=4), progress=False)
+    model = load_inference_model(tmp_path / "run", torch.device("cpu"))
+    assert (model.arch, model.image_width, model.image_height) == ("tiny", 64, 48)
+    assert model.scene_name == "box-room" and model.iteration == 4 and not model.net.training
+    assert_same_weights(model.net.state_dict(), weights(tmp_path / "run"))
+    assert model.config == result.config.to_dict()
+    with torch.no_grad():
+        out = model.net(torch.rand(1, 3, 48, 64))
+    assert out.shape == (1, 3, 6, 8)
+    # the same file loaded by path, and broken variants
+    assert load_inference_model(result.checkpoint, torch.device("cpu")).iteration == 4
+    payload = torch.load(result.checkpoint, weights_only=True)
+    payload["meta"] = {**payload["meta"], "arch": "half"}
+    torch.save(payload, tmp_path / "wrong-arch.pt")
+    with pytest.raises(CheckpointError, match="do not fit"):
+        load_inference_model(tmp_path / "wrong-arch.pt", torch.device("cpu"))
+    (tmp_path / "cut.pt").write_bytes(result.checkpoint.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match=r"cut\.pt"):
+        load_inference_model(tmp_path / "cut.pt", torch.device("cpu"))
+    with pytest.raises(CheckpointError, match="no checkpoint"):
+        load_inference_model(tmp_path / "nothing", torch.device("cpu"))
+
+
+def test_config_round_trips_through_json(tmp_path: Path) -> None:
+    config = TrainConfig(
+        scene_path=tmp_path / "s.h5",
+        out_dir=tmp_path / "r",
+        crop_size=(160, 120),
+        crops_per_frame=2,
+    )
+    assert TrainConfig.from_dict(json.loads(config.to_json())) == config
+    with pytest.raises(ConfigError, match="unknown training options"):
+        TrainConfig.from_dict({**config.to_dict(), "bogus": 1})
+    with pytest.raises(ConfigError, match="multiples of 8"):
+        dataclasses.replace(config, crop_size=(100, 120))
+    with pytest.raises(ConfigError, match="valid specs"):
+        dataclasses.replace(config, loss="ang+nope")
+    with pytest.raises(ConfigError, match="architecture"):
+        dataclasses.replace(config, arch="resnet")
