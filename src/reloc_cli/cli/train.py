@@ -115,6 +115,10 @@ def register(app: typer.Typer) -> None:
             float | None,
             typer.Option("--lambda-photo", help="Weight of the photometric term. (default: 20)"),
         ] = None,
+        output_scale: Annotated[
+            float | None,
+            typer.Option("--output-scale", help="Metres per raw network output unit. (default: 1)"),
+        ] = None,
         recipe: Annotated[
             str | None,
             typer.Option(
@@ -162,6 +166,7 @@ def register(app: typer.Typer) -> None:
             init_depth=init_depth,
             lambda_multi=lambda_multi,
             lambda_photo=lambda_photo,
+            output_scale=output_scale,
             device=device,
             seed=seed,
             threads=threads,

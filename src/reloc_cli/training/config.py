@@ -55,6 +55,8 @@ class TrainConfig:
     init_iterations: for ``rep+init``, iterations of the constant-depth stage;
         None means one third of ``iterations``.
     init_depth, lambda_multi, lambda_photo: loss options (metres, weights).
+    output_scale: metres per raw network output unit (``build_network``); 1 suits
+        rooms, larger outdoor scenes may want 10.
     device: ``auto``, ``cpu`` or ``cuda``.
     seed: seeds the network initialisation and the sampler.
     threads: torch CPU threads inside train() (None: torch's default).
@@ -86,6 +88,7 @@ class TrainConfig:
     init_depth: float = 3.0
     lambda_multi: float = 60.0
     lambda_photo: float = 20.0
+    output_scale: float = 1.0
     device: str = "auto"
     seed: int = 0
     threads: int | None = None
@@ -171,6 +174,7 @@ def validate(c: TrainConfig) -> None:
     _require(c.init_iterations is None or c.init_iterations >= 0, "--init-iterations must be >= 0")
     _require(c.init_depth > 0, f"--init-depth must be positive, got {c.init_depth}")
     _require(c.lambda_multi >= 0 and c.lambda_photo >= 0, "loss weights must be >= 0")
+    _require(c.output_scale > 0, f"--output-scale must be positive, got {c.output_scale}")
     _require(c.threads is None or c.threads >= 1, f"--threads must be at least 1, got {c.threads}")
     _require(c.log_every >= 1, "--log-every must be at least 1")
     _require(c.checkpoint_every >= 1, "--checkpoint-every must be at least 1")

@@ -149,7 +149,9 @@ def setup_run(config: TrainConfig, progress: TrainProgress | None = None) -> Tra
     scene = load_scene(config.scene_path)
     init_seed, sample_seed = _derived_seeds(config.seed)
     offset = mean_camera_centre(scene) if len(scene.split_indices("train")) else (0.0, 0.0, 0.0)
-    net = build_network(config.arch, output_offset_3=offset, generator=init_seed).to(device)
+    net = build_network(
+        config.arch, output_offset_3=offset, generator=init_seed, output_scale=config.output_scale
+    ).to(device)
     options = SamplerOptions(
         image_height=config.image_height,
         batch_size=config.batch_size,

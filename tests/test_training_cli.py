@@ -1,0 +1,101 @@
+"""`reloc train` through CliRunner: a tiny run, resume, Ctrl-C, and bad input."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from reloc_cli.cli.app import app
+from reloc_cli.losses.spec import LOSS_SPECS
+from reloc_cli.training import loop
+from reloc_cli.training.checkpoint import read_checkpoint
+from test_training_scene import BoxScene, build_box_scene
+
+TINY = ["--arch", "tiny", "--image-height", "48", "--device", "cpu", "--threads", "1", "-q"]
+
+
+@pytest.fixture(scope="module")
+def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
+    return build_box_scene(tmp_path_factory.mktemp("box"), train_per_sequence=4, test_frames=1)
+
+
+def invoke(*args: Any) -> Any:
+    return CliRunner().invoke(app, ["train", *map(str, args)])
+
+
+def one_error_line(result: Any) -> str:
+    assert result.exit_code == 1, result.output
+    assert "Traceback" not in result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    return lines[0]
+
+
+def test_tiny_run_then_resume(box: BoxScene, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    result = invoke(box.path, "--out", run, "--loss", "ang+multi", "--iterations", 6, *TINY)
+    assert result.exit_code == 0, result.output
+    assert "reloc train" in result.stdout and "108,459 parameters" in result.stdout
+    assert read_checkpoint(run)["iteration"] == 6
+    # --resume alone keeps the run's options; --iterations extends it
+    result = invoke(box.path, "--out", run, "--resume", "--iterations", 9, "-q")
+    assert result.exit_code == 0, result.output
+    payload = read_checkpoint(run)
+    assert payload["iteration"] == 9
+    assert payload["config"]["arch"] == "tiny" and payload["config"]["loss"] == "ang+multi"
+
+
+def test_existing_run_without_resume_is_one_line(box: BoxScene, tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    assert invoke(box.path, "--out", run, "--iterations", 2, *TINY).exit_code == 0
+    assert "--resume" in one_error_line(invoke(box.path, "--out", run, "--iterations", 2, *TINY))
+
+
+def test_missing_scene_file_is_one_line(tmp_path: Path) -> None:
+    line = one_error_line(invoke(tmp_path / "missing.h5", "--out", tmp_path / "run", *TINY))
+    assert "missing.h5" in line
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+
+
+def test_unknown_loss_lists_the_valid_ones(box: BoxScene, tmp_path: Path) -> None:
+    line = one_error_line(invoke(box.path, "--out", tmp_path / "run", "--loss", "ang+foo", *TINY))
+    assert all(spec in line for spec in LOSS_SPECS)
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--crop-size", "160by120"], "--crop-size"),
+        (["--crop-size", "20x20"], "multiples of 8"),
+        (["--recipe", "slow"], "paper, fast"),
+        (["--iterations", "0"], "--iterations"),
+        (["--device", "tpu"], "device"),
+    ],
+)
+def test_bad_options_are_one_line(
+    box: BoxScene, tmp_path: Path, args: list[str], needle: str
+) -> None:
+    assert needle in one_error_line(invoke(box.path, "--out", tmp_path / "run", *TINY, *args))
+
+
+def test_ctrl_c_saves_and_exits_130(
+    box: BoxScene, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    original = loop.compute_loss
+    calls = {"n": 0}
+
+    def interrupt_third(*a: Any, **k: Any) -> Any:
+        calls["n"] += 1
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        return original(*a, **k)
+
+    monkeypatch.setattr(loop, "compute_loss", interrupt_third)
+    result = invoke(box.path, "--out", tmp_path / "run", "--iterations", 10, *TINY)
+    assert result.exit_code == 130, result.output
+    assert "--resume" in result.stderr and "Traceback" not in result.output
+    assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)["iteration"] == 2

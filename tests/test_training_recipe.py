@@ -1,0 +1,108 @@
+"""Recipes: `fast` changes only the options docs/training.md lists, and it still learns."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from reloc_cli.training.config import TrainConfig, build_config, recipe_overrides
+from reloc_cli.training.loop import train
+from reloc_cli.training.metrics_log import read_metrics
+from reloc_cli.training.schedule import learning_rate
+from test_training_scene import build_box_scene
+
+DOC = Path(__file__).resolve().parents[1] / "docs" / "training.md"
+
+
+def _value(text: str) -> Any:
+    text = text.strip().strip("`")
+    if text == "none":
+        return None
+    if "x" in text and text.replace("x", "").isdigit():
+        w, h = text.split("x")
+        return (int(w), int(h))
+    for kind in (int, float):
+        try:
+            return kind(text)
+        except ValueError:
+            pass
+    return text
+
+
+def documented_recipe() -> dict[str, tuple[Any, Any]]:
+    """option field -> (paper value, fast value), from the table in docs/training.md."""
+    text = DOC.read_text()
+    table = text.split("<!-- recipe-table: start -->")[1].split("<!-- recipe-table: end -->")[0]
+    rows = {}
+    for line in table.strip().splitlines()[2:]:
+        option, paper, fast, _why = (cell.strip() for cell in line.strip("|").split("|"))
+        rows[option.strip("`").removeprefix("--").replace("-", "_")] = (_value(paper), _value(fast))
+    return rows
+
+
+def test_paper_recipe_is_the_defaults() -> None:
+    assert recipe_overrides("paper") == {}
+    config = build_config(Path("s.h5"), Path("run"))
+    defaults = TrainConfig(scene_path=Path("s.h5"), out_dir=Path("run"))
+    assert config == defaults
+    assert (config.lr, config.adam_betas, config.adam_eps) == (1e-4, (0.9, 0.999), 1e-8)
+    assert (config.batch_size, config.iterations, config.max_shift) == (1, 600_000, 8)
+    # halved after 180K, 360K, 420K, 480K and 540K of 600K
+    lrs = [
+        learning_rate(config, it) for it in (179_999, 180_000, 360_000, 420_000, 480_000, 540_000)
+    ]
+    assert lrs == pytest.approx([1e-4, 5e-5, 2.5e-5, 1.25e-5, 6.25e-6, 3.125e-6])
+
+
+def test_fast_changes_exactly_the_documented_options() -> None:
+    documented = documented_recipe()
+    fast = recipe_overrides("fast")
+    assert set(fast) == set(documented)
+    defaults = TrainConfig(scene_path=Path("s.h5"), out_dir=Path("run"))
+    for name, (paper_value, fast_value) in documented.items():
+        assert getattr(defaults, name) == paper_value, name
+        assert fast[name] == fast_value, name
+    config = build_config(Path("s.h5"), Path("run"), recipe="fast")
+    changed = {
+        f.name
+        for f in dataclasses.fields(TrainConfig)
+        if getattr(config, f.name) != getattr(defaults, f.name)
+    }
+    differs = {
+        name for name, (paper_value, fast_value) in documented.items() if paper_value != fast_value
+    }
+    assert changed == differs | {"recipe"}
+    assert "loss" not in fast  # the same method, configured for speed
+
+
+def test_explicit_options_win_over_the_recipe() -> None:
+    config = build_config(Path("s.h5"), Path("run"), recipe="fast", lr=1e-4, arch=None)
+    assert config.lr == 1e-4 and config.arch == "half" and config.recipe == "fast"
+
+
+def test_warmup_and_cosine_schedule() -> None:
+    config = TrainConfig(
+        scene_path=Path("s.h5"), out_dir=Path("r"), iterations=1000, lr=1e-3,
+        warmup_iterations=100, lr_schedule="cosine",
+    )  # fmt: skip
+    assert learning_rate(config, 0) == pytest.approx(1e-5)
+    assert learning_rate(config, 99) == pytest.approx(1e-3)
+    assert learning_rate(config, 100) == pytest.approx(1e-3)
+    assert learning_rate(config, 550) == pytest.approx(5e-4)
+    assert learning_rate(config, 999) < 1e-6
+
+
+def test_fast_recipe_smoke_run_lowers_the_loss(tmp_path: Path) -> None:
+    box = build_box_scene(tmp_path / "box", width=64, height=48, train_per_sequence=6)
+    config = build_config(
+        box.path, tmp_path / "run", recipe="fast", loss="ang+multi", arch="tiny",
+        image_height=48, crop_size=(32, 24), iterations=100, warmup_iterations=10,
+        log_every=20, device="cpu", threads=1,
+    )  # fmt: skip
+    result = train(config, progress=False)
+    assert result.sample_size == (32, 24) and result.iteration == 100
+    losses = [r["loss"] for r in read_metrics(tmp_path / "run" / "metrics.jsonl")]
+    assert losses[-1] < 0.9 * losses[0], losses
