@@ -1,0 +1,177 @@
+"""The solver interface: 2D-3D correspondences -> cam_from_world, and the registry.
+
+Every solver has the same shape, ``(xy_N2, xyz_N3, K_33, options, rng) ->
+PoseEstimate``, so ``--solver`` is a lookup. Input checks common to all solvers
+(finite values, at least 4 points, not all identical) happen here, once; a
+degenerate input gives ``status='failed'`` with a reason, never an exception and
+never a made-up pose.
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from reloc_cli.errors import ConfigError
+
+SOLVERS = ("ours", "opencv", "pycolmap")
+_MODULES = {
+    "ours": "reloc_cli.solver.ransac",
+    "opencv": "reloc_cli.solver.opencv_solver",
+    "pycolmap": "reloc_cli.solver.pycolmap_solver",
+}
+MIN_POINTS = 4
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """Options shared by every solver (each maps them onto its own parameters).
+
+    hypotheses: pose hypotheses to score (ours: minimal sets that pass the fourth-point
+        check; opencv / pycolmap: their maximum number of RANSAC iterations).
+    threshold_px: inlier threshold on the reprojection error, pixels.
+    refine_rounds: at most this many refine / re-collect-inliers rounds (ours).
+    min_inliers: fewer inliers than this after refinement is a failed frame.
+    max_sets_factor: ours draws at most ``max_sets_factor * hypotheses`` minimal sets
+        while collecting ``hypotheses`` that pass the fourth-point check.
+    confidence: RANSAC confidence: opencv and pycolmap stop early with it, and so
+        does ours when ``early_stop`` is set.
+    early_stop: ours stops drawing sets once the best inlier ratio w so far gives
+        (1 - w^4)^sets < 1 - confidence; False draws until ``hypotheses`` are scored
+        (or the set budget is spent), as the paper does.
+    """
+
+    hypotheses: int = 256
+    threshold_px: float = 10.0
+    refine_rounds: int = 8
+    min_inliers: int = 10
+    max_sets_factor: int = 8
+    confidence: float = 0.9999
+    early_stop: bool = True
+
+    def __post_init__(self) -> None:
+        if self.hypotheses < 1:
+            raise ConfigError(f"hypotheses must be at least 1, got {self.hypotheses}")
+        if not (np.isfinite(self.threshold_px) and self.threshold_px > 0):
+            raise ConfigError(
+                f"threshold must be a positive number of pixels, got {self.threshold_px}"
+            )
+        if self.refine_rounds < 0:
+            raise ConfigError(f"refine_rounds must be >= 0, got {self.refine_rounds}")
+        if self.min_inliers < MIN_POINTS:
+            raise ConfigError(f"min_inliers must be at least {MIN_POINTS}, got {self.min_inliers}")
+        if self.max_sets_factor < 1:
+            raise ConfigError(f"max_sets_factor must be >= 1, got {self.max_sets_factor}")
+        if not 0.0 < self.confidence < 1.0:
+            raise ConfigError(f"confidence must lie in (0, 1), got {self.confidence}")
+
+    def to_dict(self) -> dict:
+        return {k: getattr(self, k) for k in self.__dataclass_fields__}
+
+
+@dataclass(frozen=True)
+class PoseEstimate:
+    """What a solver returns.
+
+    cam_from_world: (4, 4) float64 world -> camera, or None when failed.
+    inlier_mask: (N,) bool over the input correspondences (False for dropped ones).
+    status: ``'ok'`` or ``'failed'``.
+    reason: empty when ok, else a short kebab-case token (no spaces), e.g.
+        ``too-few-valid-points``; ``detail`` says more in words.
+    """
+
+    cam_from_world: np.ndarray | None
+    inlier_mask: np.ndarray
+    status: str
+    reason: str = ""
+    num_inliers: int = 0
+    detail: str = field(default="", compare=False)
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok"
+
+
+def failed(num_points: int, reason: str, detail: str = "") -> PoseEstimate:
+    return PoseEstimate(None, np.zeros(num_points, bool), "failed", reason, 0, detail)
+
+
+def check_intrinsics(K_33: np.ndarray) -> np.ndarray:
+    """K as float64 (3, 3); a non-finite or non-positive focal length is a ConfigError."""
+    K = np.asarray(K_33, dtype=np.float64)
+    if K.shape != (3, 3) or not np.all(np.isfinite(K)):
+        raise ConfigError(f"intrinsics must be a finite 3x3 matrix, got {K.tolist()}")
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or not np.allclose(K[2], [0.0, 0.0, 1.0]):
+        raise ConfigError(f"intrinsics need fx, fy > 0 and last row 0 0 1, got {K.tolist()}")
+    return K
+
+
+def reprojection_inliers(
+    cam_from_world_44: np.ndarray,
+    xy_N2: np.ndarray,
+    xyz_N3: np.ndarray,
+    K_33: np.ndarray,
+    threshold_px: float,
+) -> np.ndarray:
+    """(N,) bool: in front of the camera and reprojected within threshold_px (float64)."""
+    pts = xyz_N3 @ cam_from_world_44[:3, :3].T + cam_from_world_44[:3, 3]
+    z = pts[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (pts[:, :2] / z[:, None]) @ K_33[:2, :2].T + K_33[:2, 2]
+        err2 = np.sum((uv - xy_N2) ** 2, axis=1)
+    return (z > 0) & (err2 < threshold_px * threshold_px)
+
+
+def _valid_input(
+    xy_N2: np.ndarray, xyz_N3: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, PoseEstimate | None]:
+    """Drop non-finite rows; a failed estimate when too few or all-identical points remain."""
+    xy = np.asarray(xy_N2, dtype=np.float64)
+    xyz = np.asarray(xyz_N3, dtype=np.float64)
+    if xy.ndim != 2 or xy.shape[1] != 2 or xyz.shape != (len(xy), 3):
+        raise ValueError(f"expected xy (N, 2) and xyz (N, 3), got {xy.shape} and {xyz.shape}")
+    keep = np.all(np.isfinite(xy), axis=1) & np.all(np.isfinite(xyz), axis=1)
+    n_keep = int(keep.sum())
+    result = None
+    if n_keep < MIN_POINTS:
+        result = failed(
+            len(xy), "too-few-valid-points", f"{n_keep} finite correspondences, need {MIN_POINTS}"
+        )
+    else:
+        xyz_k, xy_k = xyz[keep], xy[keep]
+        extent = np.abs(xyz_k - xyz_k[0]).max()
+        if extent <= 1e-9 * (1.0 + np.abs(xyz_k[0]).max()):
+            result = failed(len(xy), "degenerate-points", "all 3D points coincide")
+        elif np.abs(xy_k - xy_k[0]).max() <= 1e-9 * (1.0 + np.abs(xy_k[0]).max()):
+            result = failed(len(xy), "degenerate-points", "all 2D points coincide")
+    return xy, xyz, keep, result
+
+
+def solve_pose(
+    xy_N2: np.ndarray,
+    xyz_N3: np.ndarray,
+    K_33: np.ndarray,
+    options: SolverOptions,
+    rng: np.random.Generator,
+    solver: str = "ours",
+) -> PoseEstimate:
+    """Estimate cam_from_world from pixels xy_N2 (image of K_33) and world points xyz_N3.
+
+    Rows with NaN / inf are dropped first; the returned inlier mask covers all N
+    input rows. Deterministic for a given ``rng`` state.
+    """
+    if solver not in _MODULES:
+        raise ConfigError(f"unknown solver {solver!r}; choose one of {', '.join(SOLVERS)}")
+    K = check_intrinsics(K_33)
+    xy, xyz, keep, early = _valid_input(xy_N2, xyz_N3)
+    if early is not None:
+        return early
+    module = importlib.import_module(_MODULES[solver])
+    est: PoseEstimate = module.solve(xy[keep], xyz[keep], K, options, rng)
+    mask = np.zeros(len(xy), bool)
+    mask[keep] = est.inlier_mask
+    return PoseEstimate(
+        est.cam_from_world, mask, est.status, est.reason, est.num_inliers, est.detail
+    )
