@@ -31,13 +31,13 @@ SSIM_C2 = 0.03**2
 
 def ssim_3x3(x_BChw: Tensor, y_BChw: Tensor) -> Tensor:
     """Simplified SSIM per pixel on 3x3 blocks (Godard et al. 2017): (B, C, h, w)."""
-    x = F.pad(x_BChw, (1, 1, 1, 1), mode="reflect")
-    y = F.pad(y_BChw, (1, 1, 1, 1), mode="reflect")
-    mu_x = F.avg_pool2d(x, 3, 1)
-    mu_y = F.avg_pool2d(y, 3, 1)
-    sigma_x = F.avg_pool2d(x * x, 3, 1) - mu_x**2
-    sigma_y = F.avg_pool2d(y * y, 3, 1) - mu_y**2
-    sigma_xy = F.avg_pool2d(x * y, 3, 1) - mu_x * mu_y
+    # one padded pooling pass over x, y, x^2, y^2 and xy stacked along the channels
+    stacked = torch.cat((x_BChw, y_BChw, x_BChw**2, y_BChw**2, x_BChw * y_BChw), dim=1)
+    pooled = F.avg_pool2d(F.pad(stacked, (1, 1, 1, 1), mode="reflect"), 3, 1)
+    mu_x, mu_y, xx, yy, xy = pooled.chunk(5, dim=1)
+    sigma_x = xx - mu_x**2
+    sigma_y = yy - mu_y**2
+    sigma_xy = xy - mu_x * mu_y
     numerator = (2 * mu_x * mu_y + SSIM_C1) * (2 * sigma_xy + SSIM_C2)
     denominator = (mu_x**2 + mu_y**2 + SSIM_C1) * (sigma_x + sigma_y + SSIM_C2)
     return numerator / denominator

@@ -14,7 +14,7 @@ of 8, to world scene coordinates in metres, (B, 3, H/8, W/8): output cell
   Adam moves predictions in metres; 1 suits rooms, a larger value larger scenes.
   Both buffers travel in the state dict, so a checkpoint restores them.
 - Initialisation is deterministic: He-normal weights for the ReLU layers, a
-  1/sqrt(fan_in) normal for the last layer, zero biases, all drawn from one
+  0.1/sqrt(fan_in) normal for the last layer, zero biases, all drawn from one
   torch.Generator (seed 0 when none is given). The global RNG is not touched.
 """
 
@@ -32,6 +32,10 @@ from reloc_cli.errors import ConfigError
 OUTPUT_STRIDE = 8
 INPUT_MEAN = 0.5
 INPUT_STD = 0.25
+HEAD_INIT_GAIN = 0.1
+"""The last layer starts at 0.1 / sqrt(fan_in): initial predictions lie within about
+0.5 m of the offset instead of several metres (which let the depth drift further
+in a small from-scratch ang run on a textured plane)."""
 
 
 class LessMoreBody(nn.Module):
@@ -162,14 +166,15 @@ class CoordinateNet(nn.Module):
 
 
 def _initialise(body: nn.Module, generator: torch.Generator) -> None:
-    """He-normal for ReLU layers, 1/sqrt(fan_in) normal for the head, zero biases."""
+    """He-normal for ReLU layers, HEAD_INIT_GAIN / sqrt(fan_in) normal for the head, zero biases."""
     head = body.head
     for module in body.modules():
         if not isinstance(module, nn.Conv2d):
             continue
         if module is head:
             fan_in = module.weight[0].numel()
-            nn.init.normal_(module.weight, 0.0, fan_in**-0.5, generator=generator)
+            std = HEAD_INIT_GAIN * fan_in**-0.5
+            nn.init.normal_(module.weight, 0.0, std, generator=generator)
         else:
             nn.init.kaiming_normal_(module.weight, nonlinearity="relu", generator=generator)
         nn.init.zeros_(module.bias)
