@@ -127,3 +127,41 @@ def test_photometric_gradcheck_float64():
     )
     pts = pts[None].clone().requires_grad_(True)
     assert torch.autograd.gradcheck(lambda p: photometric_loss(p, t), (pts,), atol=1e-5)
+
+
+def test_photo_on_the_synthetic_room_is_low_at_the_truth_and_grows_with_noise():
+    """Two rendered 80x60 views of ``reloc_cli.synth``'s room, 10 cm and 3 degrees apart."""
+    import numpy as np
+
+    from reloc_cli import geometry as g
+    from reloc_cli.synth import SynthConfig, build_scene, intrinsics, render_frame
+
+    config = SynthConfig(width=80, height=60, objects=4, focal_aspect=1.03)
+    scene = build_scene(config)
+    K = intrinsics(config)
+    # OpenCV camera axes in the room's z-up frame: looking along +x
+    looking_x = np.array([[0.0, 0.0, 1.0], [-1.0, 0.0, 0.0], [0.0, -1.0, 0.0]])
+    yaw = 0.05
+    turn = np.array([[np.cos(yaw), -np.sin(yaw), 0], [np.sin(yaw), np.cos(yaw), 0], [0, 0, 1]])
+    world_from_cam1 = g.rigid(looking_x, [1.2, 1.75, 1.3])
+    world_from_cam2 = g.rigid(turn @ looking_x, [1.2, 1.85, 1.3])
+    rgb1, depth1 = render_frame(scene, world_from_cam1, K, 80, 60)
+    rgb2, _ = render_frame(scene, world_from_cam2, K, 80, 60)
+    v, u = np.mgrid[0:60, 0:80]
+    pts_cam = g.unproject(K, np.stack((u.ravel(), v.ravel()), 1), depth1.ravel())
+    truth = torch.tensor(g.transform_points(world_from_cam1, pts_cam).T.reshape(1, 3, 60, 80))
+    t = PhotometricTargets(
+        torch.tensor(rgb1 / 255.0).permute(2, 0, 1)[None],
+        torch.tensor(rgb2 / 255.0).permute(2, 0, 1)[None],
+        torch.tensor(K)[None],
+        torch.tensor(g.invert_rigid(world_from_cam2))[None],
+    )
+    gen = torch.Generator().manual_seed(0)
+    at_truth = photometric_loss(truth, t)
+    noisy_losses = [
+        photometric_loss(truth + s * torch.randn(truth.shape, generator=gen, dtype=F64), t)
+        for s in (0.02, 0.05, 0.1)
+    ]
+    assert at_truth < 0.04
+    assert noisy_losses[0] > 3 * at_truth
+    assert noisy_losses[0] < noisy_losses[1] < noisy_losses[2]
