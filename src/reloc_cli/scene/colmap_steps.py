@@ -75,12 +75,12 @@ def resolve_matchers(options: ColmapOptions, num_frames: int) -> list[str]:
 
 def image_root(frames: Sequence[Frame]) -> Path:
     """The deepest folder holding every image: COLMAP names images relative to it."""
-    parents = {str(Path(f.image_path).resolve().parent) for f in frames}
+    parents = {str(Path(f.image_path).absolute().parent) for f in frames}
     return Path(os.path.commonpath(sorted(parents)))
 
 
 def colmap_name(frame: Frame, root: Path) -> str:
-    return Path(frame.image_path).resolve().relative_to(root).as_posix()
+    return Path(frame.image_path).absolute().relative_to(root).as_posix()
 
 
 @dataclass(frozen=True)

@@ -216,7 +216,9 @@ def _run(
     db = pycolmap.Database.open(db_path)
     try:
         result.counts["matched_pairs"] = int(db.num_matched_image_pairs())
-        result.counts["verified_pairs"] = int(db.num_verified_image_pairs())
+        # num_verified_image_pairs() also counts pairs verified with zero inliers.
+        _, geometries = db.read_two_view_geometries()
+        result.counts["verified_pairs"] = sum(len(g.inlier_matches) > 0 for g in geometries)
     finally:
         db.close()
 

@@ -27,8 +27,6 @@ from reloc_cli.scene.tracks import Tracks
 
 COLMAP_PIXEL_OFFSET = 0.5
 
-MODEL_DIR_CANDIDATES = ("sparse/0", "sparse", "reconstruction", "model", "colmap", ".")
-
 
 @dataclass
 class ModelTracks:
@@ -44,17 +42,19 @@ def _is_colmap_dir(path: Path) -> bool:
 
 
 def find_model(root: Path) -> Path:
-    """The model inside a dataset folder: an ``.nvm`` file or a COLMAP model folder."""
+    """The model inside a dataset folder: ``reconstruction.nvm`` (or the only ``.nvm``),
+    else a COLMAP model folder where the COLMAP reader looks for one."""
+    from reloc_cli.data.colmap_model import find_model as find_colmap_model
+
     root = Path(root)
+    if (root / "reconstruction.nvm").is_file():
+        return root / "reconstruction.nvm"
     nvms = sorted(root.glob("*.nvm"))
-    preferred = root / "reconstruction.nvm"
-    if preferred.is_file():
-        return preferred
     if len(nvms) == 1:
         return nvms[0]
-    for candidate in MODEL_DIR_CANDIDATES:
-        if _is_colmap_dir(root / candidate):
-            return (root / candidate).resolve()
+    colmap = find_colmap_model(root)
+    if colmap is not None:
+        return colmap
     hint = f" ({len(nvms)} .nvm files: pick one)" if nvms else ""
     raise InputError(
         f"no model found for --covis model{hint}: pass --model PATH (a COLMAP model "
@@ -110,7 +110,8 @@ def tracks_from_reconstruction(
         xy = np.array([p.xy for p in image.points2D], np.float64).reshape(-1, 2)
         xy_of_image[int(image_id)] = xy * [sx, sy] - COLMAP_PIXEL_OFFSET
     xyz, lengths, frame_T, xy_T = [], [], [], []
-    for point in reconstruction.points3D.values():
+    # In point-id order: the map iterates in no fixed order, and a re-run must write the same file.
+    for _, point in sorted(reconstruction.points3D.items(), key=lambda item: item[0]):
         elements = point.track.elements
         xyz.append(point.xyz)
         lengths.append(len(elements))

@@ -229,6 +229,8 @@ def prepare_scene(
 ) -> PrepareSummary:
     """Read ``config.dataset``, build neighbours and co-visibility, write ``config.out``."""
     out = Path(config.out)
+    if not Path(config.dataset).is_dir():
+        raise InputError("dataset folder not found", config.dataset)
     if out.is_dir():
         raise ConfigError("--out is a folder; give a file name such as scene.h5", out)
     t_start = time.perf_counter()

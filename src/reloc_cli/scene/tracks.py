@@ -80,10 +80,16 @@ def reprojection_errors(
 def _clean_elements(
     frames: list[Frame], tracks: Tracks, train_mask_F: np.ndarray, max_reproj_error_px: float | None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
-    """Track elements as (point, frame, xy), training frames only, one per (point, frame),
-    reprojection-checked. Returns point_E, frame_E, xy_E2, #dropped by error, #duplicates."""
+    """Track elements as (point, frame, xy), training frames only, duplicate points merged,
+    one per (point, frame), reprojection-checked. Returns point_E, frame_E, xy_E2, #dropped by error, #duplicates."""
     lengths = np.diff(tracks.offsets_P1)
-    point_T = np.repeat(np.arange(tracks.num_points), lengths)
+    # Points at the same place (as stored, float32) are one point: COLMAP triangulates
+    # the two orientations SIFT keeps at one location as two points with identical tracks.
+    xyz_P3 = tracks.point_xyz_P3.reshape(-1, 3).astype(np.float32)
+    _, canonical_P = np.unique(xyz_P3, axis=0, return_inverse=True)
+    first_of = np.full(tracks.num_points, tracks.num_points, np.int64)
+    np.minimum.at(first_of, canonical_P.reshape(-1), np.arange(tracks.num_points))
+    point_T = np.repeat(first_of[canonical_P.reshape(-1)], lengths)
     frame_T = np.asarray(tracks.frame_T, np.int64)
     xy_T2 = np.asarray(tracks.xy_T2, np.float64)
     on_train = frame_T >= 0

@@ -1,0 +1,160 @@
+"""prepare on a synthetic scene with exact depth: COLMAP co-visibility checked against
+ground truth, neighbours against the rule, the summary against the file, caching."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from reloc_cli.data.images import load_depth_m
+from reloc_cli.geometry import invert_rigid, project, transform_points, unproject
+from reloc_cli.scene.colmap_steps import ColmapOptions
+from reloc_cli.scene.covis_colmap import TOO_FEW_VIEWS
+from reloc_cli.scene.io import load_scene
+from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+from reloc_cli.synth import SynthConfig, render_dataset
+
+NEIGHBOURS = 3
+
+
+@pytest.fixture(scope="module")
+def synth_root(tmp_path_factory) -> Path:
+    root = tmp_path_factory.mktemp("synth") / "room"
+    config = SynthConfig(
+        width=320, height=240, frames_per_sequence=8, train_sequences=2, test_sequences=1, seed=3
+    )
+    return render_dataset(root, config, progress=False)
+
+
+@pytest.fixture(scope="module")
+def prepared(synth_root, tmp_path_factory):
+    out = tmp_path_factory.mktemp("prepared") / "scene.h5"
+    config = PrepareConfig(dataset=synth_root, out=out, neighbours=NEIGHBOURS)
+    return config, prepare_scene(config, progress=False), load_scene(out)
+
+
+def _depth_at(frame, xy_K2: np.ndarray) -> np.ndarray:
+    depth = load_depth_m(frame)
+    uv = np.rint(xy_K2).astype(int)
+    return depth[uv[:, 1], uv[:, 0]]
+
+
+def test_points_lie_on_the_true_surfaces(prepared):
+    _, summary, scene = prepared
+    errors = []
+    for f in scene.split_indices("train"):
+        frame, covis = scene.frames[f], scene.covis.frame(int(f))
+        z_true = _depth_at(frame, covis.keypoints_xy_K2)
+        z_point = transform_points(
+            invert_rigid(frame.world_from_cam), covis.point_xyz_K3.astype(float)
+        )[:, 2]
+        errors.append(np.abs(z_point - z_true)[z_true > 0])
+    errors = np.concatenate(errors)
+    assert summary.keypoints_per_train_frame > 300
+    assert np.median(errors) < 0.01, f"median depth error {np.median(errors) * 1000:.1f} mm"
+
+
+def test_correspondences_agree_with_true_depth(prepared):
+    """Unproject each keypoint with its frame's true depth, project into each observing
+    frame: the stored position must be within 2 px (median and 95th percentile)."""
+    _, _, scene = prepared
+    errors = []
+    for f in scene.split_indices("train"):
+        frame, covis = scene.frames[f], scene.covis.frame(int(f))
+        z = _depth_at(frame, covis.keypoints_xy_K2)
+        world = transform_points(
+            frame.world_from_cam, unproject(frame.K, covis.keypoints_xy_K2.astype(float), z)
+        )
+        keypoint_of_obs = np.repeat(np.arange(covis.num_keypoints), np.diff(covis.obs_offsets_K1))
+        for g in np.unique(covis.obs_frame_M):
+            rows = np.flatnonzero(covis.obs_frame_M == g)
+            rows = rows[z[keypoint_of_obs[rows]] > 0]
+            other = scene.frames[g]
+            uv, _ = project(
+                other.K, invert_rigid(other.world_from_cam), world[keypoint_of_obs[rows]]
+            )
+            errors.append(np.linalg.norm(uv - covis.obs_xy_M2[rows], axis=1))
+    errors = np.concatenate(errors)
+    assert len(errors) > 1000
+    assert np.median(errors) < 2.0 and np.percentile(errors, 95) < 2.0, (
+        f"median {np.median(errors):.2f} px, p95 {np.percentile(errors, 95):.2f} px"
+    )
+
+
+def test_neighbours_obey_the_rule(prepared):
+    _, _, scene = prepared
+    frames = scene.frames
+    for f, frame in enumerate(frames):
+        expected = {
+            g
+            for g, other in enumerate(frames)
+            if frame.split == "train"
+            and other.split == "train"
+            and other.sequence == frame.sequence
+            and 0 < abs(other.index - frame.index) <= NEIGHBOURS
+        }
+        got = scene.neighbours(f).tolist()
+        assert len(got) == len(set(got)) and set(got) == expected
+
+
+def test_summary_counts_match_the_file(prepared):
+    _, summary, scene = prepared
+    train = scene.split_indices("train")
+    assert summary.frames_train == len(train) == 16
+    assert summary.frames_test == len(scene.split_indices("test")) == 8
+    assert summary.sequences == len({fr.sequence for fr in scene.frames}) == 3
+    assert summary.keypoints == len(scene.covis.kp_xy_N2)
+    assert summary.observations == len(scene.covis.obs_frame_M)
+    per_frame = np.diff(scene.covis.kp_offsets_F1)
+    assert summary.keypoints_per_train_frame == pytest.approx(per_frame[train].mean())
+    assert per_frame[scene.split_indices("test")].sum() == 0  # test frames take no part
+    assert summary.points == len(np.unique(scene.covis.kp_point_xyz_N3, axis=0))
+    assert scene.provenance["counts"]["keypoints"] == summary.keypoints
+    assert set(summary.seconds) >= {"read", "extract", "match", "triangulate", "write"}
+
+
+def test_rerun_reuses_the_workdir(prepared):
+    config, first, scene = prepared
+    again = prepare_scene(config, progress=False)
+    assert set(again.reused) == {"extract", "match", "triangulate"}
+    assert again.keypoints == first.keypoints
+    np.testing.assert_array_equal(load_scene(config.out).covis.obs_xy_M2, scene.covis.obs_xy_M2)
+    # Another matcher: extraction is reused, matching and triangulation are not.
+    other = PrepareConfig(
+        dataset=config.dataset,
+        out=config.out,
+        neighbours=NEIGHBOURS,
+        colmap=ColmapOptions(matcher="sequential", sequential_overlap=3),
+    )
+    changed = prepare_scene(other, progress=False)
+    assert changed.reused == ("extract",)
+    assert 0 < changed.counts["matched_pairs"] < first.counts["matched_pairs"]
+    # --overwrite rebuilds everything.
+    rebuilt = prepare_scene(PrepareConfig(**{**config.__dict__, "overwrite": True}), progress=False)
+    assert rebuilt.reused == () and rebuilt.keypoints == first.keypoints
+
+
+def test_one_training_frame_gets_a_message_not_a_crash(synth_root, tmp_path):
+    config = PrepareConfig(dataset=synth_root, out=tmp_path / "s.h5", max_train_frames=1)
+    summary = prepare_scene(config, progress=False)
+    assert any(TOO_FEW_VIEWS in m for m in summary.messages)
+    scene = load_scene(summary.out)
+    assert summary.frames_train == 1 and len(scene.covis.kp_xy_N2) == 0
+
+
+def test_frame_without_features_keeps_empty_covis(synth_root, tmp_path):
+    dataset = tmp_path / "room"
+    shutil.copytree(synth_root, dataset)
+    blank = dataset / "seq-01" / "frame-000002.color.png"
+    cv2.imwrite(str(blank), np.full((240, 320, 3), 128, np.uint8))
+    summary = prepare_scene(PrepareConfig(dataset=dataset, out=tmp_path / "s.h5"), progress=False)
+    assert any("no keypoints" in m and TOO_FEW_VIEWS in m for m in summary.messages)
+    scene = load_scene(summary.out)
+    f = next(i for i, fr in enumerate(scene.frames) if fr.image_path == blank)
+    assert scene.covis.frame(f).num_keypoints == 0
+    assert not np.any(scene.covis.obs_frame_M == f)
+    assert summary.keypoints > 0  # the other frames still have co-visibility
