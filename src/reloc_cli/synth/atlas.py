@@ -4,6 +4,7 @@ Mip level l halves the resolution l times (2x2 box filter). Each surface's
 region starts at a multiple of 2^(LEVELS-1) texels, so regions stay disjoint at
 every level, and samples are clamped to their own region: no bleeding between
 surfaces. Texel i of level l is centred at (i + 0.5) * 2^l level-0 texels.
+The bilinear fetches are cv2.remap's (1/32-texel weights), two per pixel.
 """
 
 from __future__ import annotations
@@ -11,92 +12,84 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import cv2
 import numpy as np
+
+from reloc_cli.errors import ConfigError
 
 LEVELS = 6
 ALIGN = 1 << (LEVELS - 1)
 
 
+MAX_ATLAS_SIDE = 32000  # cv2.remap needs images under 32767 pixels a side
+
+
 @dataclass(frozen=True)
 class TextureAtlas:
-    """Packed RGB texels of every level.
+    """Every surface's texture at every mip level, in one RGB image.
+
+    Level 0 fills the left part of ``image_HW3``; levels 1.. are stacked top to
+    bottom to its right (the classic mip-map layout).
 
     Attributes:
         density: level-0 texels per metre.
-        texels_T: (T,) uint32, RGB packed little-endian (R in the low byte), all levels.
-        level_base_L, level_width_L: where level l starts in ``texels_T`` and its row width.
-        offset_x_SL, offset_y_SL: each surface's region origin at each level (texels).
-        size_x_SL, size_y_SL: each surface's region size at each level (texels).
+        image_HW3: uint8 RGB texels of all levels.
+        origin_x_SL, origin_y_SL: float32, each surface's region origin at each level,
+            in ``image_HW3`` pixels.
+        last_x_SL, last_y_SL: float32, the last texel centre of each region (size - 1).
     """
 
     density: float
-    texels_T: np.ndarray
-    level_base_L: np.ndarray
-    level_width_L: np.ndarray
-    offset_x_SL: np.ndarray
-    offset_y_SL: np.ndarray
-    size_x_SL: np.ndarray
-    size_y_SL: np.ndarray
+    image_HW3: np.ndarray
+    origin_x_SL: np.ndarray
+    origin_y_SL: np.ndarray
+    last_x_SL: np.ndarray
+    last_y_SL: np.ndarray
 
     @property
     def nbytes(self) -> int:
-        return int(self.texels_T.nbytes)
+        return int(self.image_HW3.nbytes)
 
     def sample(
-        self, sid_N: np.ndarray, u_N: np.ndarray, v_N: np.ndarray, level_N: np.ndarray
+        self, sid_HW: np.ndarray, u_HW: np.ndarray, v_HW: np.ndarray, level_HW: np.ndarray
     ) -> np.ndarray:
-        """Trilinear RGB (N, 3) float32 in [0, 255] at texture coordinates (metres).
+        """Trilinear RGB (H, W, 3) float32 in [0, 255] at texture coordinates (metres).
 
-        ``level_N`` is the continuous mip level (log2 of the pixel footprint in texels).
+        ``level_HW`` is the continuous mip level (log2 of the pixel footprint in
+        texels). Inputs are 2D so that cv2.remap can do the bilinear fetches.
         """
-        level = np.clip(level_N, 0.0, LEVELS - 1.0)
+        level = np.clip(level_HW, 0.0, LEVELS - 1.0)
         l0 = level.astype(np.int32)
-        frac = (level - l0).astype(np.float32)[:, None]
+        frac = (level - l0)[..., None]
         l1 = np.minimum(l0 + 1, LEVELS - 1)
-        x = (u_N * self.density).astype(np.float32)
-        y = (v_N * self.density).astype(np.float32)
-        a = self._bilinear(sid_N, x, y, l0)
-        b = self._bilinear(sid_N, x, y, l1)
+        x = (u_HW * self.density).astype(np.float32)
+        y = (v_HW * self.density).astype(np.float32)
+        a = self._bilinear(sid_HW, x, y, l0).astype(np.float32)
+        b = self._bilinear(sid_HW, x, y, l1)
         a += frac * (b - a)
         return a
 
     def _bilinear(
-        self, sid_N: np.ndarray, x0_N: np.ndarray, y0_N: np.ndarray, level_N: np.ndarray
+        self, sid_HW: np.ndarray, x0_HW: np.ndarray, y0_HW: np.ndarray, level_HW: np.ndarray
     ) -> np.ndarray:
-        flat = sid_N * LEVELS + level_N
-        scale = np.exp2(-level_N.astype(np.float32))
-        sx = self.size_x_SL.reshape(-1)[flat]
-        sy = self.size_y_SL.reshape(-1)[flat]
-        x = np.clip(x0_N * scale - 0.5, 0.0, sx - 1)
-        y = np.clip(y0_N * scale - 0.5, 0.0, sy - 1)
-        xi = x.astype(np.int32)
-        yi = y.astype(np.int32)
-        fx = (x - xi)[:, None]
-        fy = (y - yi)[:, None]
-        dx = (xi + 1 < sx).astype(np.int32)
-        dy = (yi + 1 < sy).astype(np.int32)
-        width = self.level_width_L[level_N]
-        row = self.level_base_L[level_N] + (self.offset_y_SL.reshape(-1)[flat] + yi) * width
-        i00 = row + self.offset_x_SL.reshape(-1)[flat] + xi
-        i10 = i00 + dy * width
-        c00 = _unpack(self.texels_T[i00])
-        c01 = _unpack(self.texels_T[i00 + dx])
-        c10 = _unpack(self.texels_T[i10])
-        c11 = _unpack(self.texels_T[i10 + dx])
-        top = c00 + fx * (c01 - c00)
-        bottom = c10 + fx * (c11 - c10)
-        return top + fy * (bottom - top)
+        """Bilinear uint8 RGB (H, W, 3) at one level per pixel, clamped to each region."""
+        flat = sid_HW * LEVELS + level_HW
+        scale = LEVEL_SCALE[level_HW]
+        # Level-0 texel coordinate x0 lies at x0 * 2^-l - 0.5 in level-l texel centres.
+        x = x0_HW * scale
+        x -= 0.5
+        np.maximum(x, 0.0, out=x)
+        np.minimum(x, self.last_x_SL.reshape(-1)[flat], out=x)
+        x += self.origin_x_SL.reshape(-1)[flat]
+        y = y0_HW * scale
+        y -= 0.5
+        np.maximum(y, 0.0, out=y)
+        np.minimum(y, self.last_y_SL.reshape(-1)[flat], out=y)
+        y += self.origin_y_SL.reshape(-1)[flat]
+        return cv2.remap(self.image_HW3, x, y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
 
 
-def _unpack(packed_N: np.ndarray) -> np.ndarray:
-    return packed_N.view(np.uint8).reshape(-1, 4)[:, :3].astype(np.float32)
-
-
-def _pack(rgb_HW3: np.ndarray) -> np.ndarray:
-    h, w = rgb_HW3.shape[:2]
-    rgba = np.zeros((h, w, 4), dtype=np.uint8)
-    rgba[..., :3] = rgb_HW3
-    return rgba.view(np.uint32).reshape(h, w)
+LEVEL_SCALE = np.exp2(-np.arange(LEVELS, dtype=np.float32)).astype(np.float32)
 
 
 def mip_chain(rgb_HW3: np.ndarray) -> list[np.ndarray]:
@@ -136,29 +129,35 @@ def _shelf_pack(shapes_hw: list[tuple[int, int]]) -> tuple[np.ndarray, int, int]
 
 
 def build_atlas(textures: list[np.ndarray], density: float) -> TextureAtlas:
-    """Pack per-surface float32 RGB textures in [0, 1] into a mip-mapped atlas."""
-    shapes = [t.shape[:2] for t in textures]
-    origins, width, height = _shelf_pack(shapes)
+    """Pack per-surface float32 RGB textures in [0, 1] into a mip-mapped atlas.
+
+    Raises ConfigError when the atlas would be too large to sample.
+    """
+    origins, width, height = _shelf_pack([t.shape[:2] for t in textures])
+    # Level l sits right of level 0, below levels 1..l-1.
+    level_x = [0] + [width] * (LEVELS - 1)
+    level_y = [0] + [sum(height >> j for j in range(1, k)) for k in range(1, LEVELS)]
+    total_w, total_h = width + (width >> 1), height
+    if max(total_w, total_h) > MAX_ATLAS_SIDE:
+        raise ConfigError(
+            f"the texture atlas would be {total_w} x {total_h} texels (at most "
+            f"{MAX_ATLAS_SIDE} a side): lower texels_per_metre or the room size"
+        )
+    image = np.zeros((total_h, total_w, 3), np.uint8)
     S = len(textures)
-    off_x = np.zeros((S, LEVELS), np.int32)
-    off_y = np.zeros((S, LEVELS), np.int32)
-    size_x = np.zeros((S, LEVELS), np.int32)
-    size_y = np.zeros((S, LEVELS), np.int32)
-    level_atlases = [np.zeros((height >> k, width >> k), np.uint32) for k in range(LEVELS)]
+    tables = np.zeros((4, S, LEVELS), np.float32)
     for s, tex in enumerate(textures):
         for k, level in enumerate(mip_chain(tex)):
             h, w = level.shape[:2]
-            ox, oy = int(origins[s, 0]) >> k, int(origins[s, 1]) >> k
-            level_atlases[k][oy : oy + h, ox : ox + w] = _pack(_quantize(level))
-            off_x[s, k], off_y[s, k], size_x[s, k], size_y[s, k] = ox, oy, w, h
-    bases = np.cumsum([0] + [a.size for a in level_atlases[:-1]]).astype(np.int64)
+            ox = level_x[k] + (int(origins[s, 0]) >> k)
+            oy = level_y[k] + (int(origins[s, 1]) >> k)
+            image[oy : oy + h, ox : ox + w] = _quantize(level)
+            tables[:, s, k] = (ox, oy, w - 1, h - 1)
     return TextureAtlas(
         density=density,
-        texels_T=np.concatenate([a.reshape(-1) for a in level_atlases]),
-        level_base_L=bases,
-        level_width_L=np.array([a.shape[1] for a in level_atlases], dtype=np.int64),
-        offset_x_SL=off_x,
-        offset_y_SL=off_y,
-        size_x_SL=size_x,
-        size_y_SL=size_y,
+        image_HW3=image,
+        origin_x_SL=tables[0],
+        origin_y_SL=tables[1],
+        last_x_SL=tables[2],
+        last_y_SL=tables[3],
     )

@@ -19,8 +19,9 @@ LAYOUT_KEY = 0
 
 @dataclass(frozen=True)
 class Scene:
-    """Everything needed to render any view of the room."""
+    """Everything needed to render any view of the room (built from ``config``)."""
 
+    config: SynthConfig
     layout: Layout
     loop: LoopShape
     lights: tuple[Light, ...]
@@ -42,7 +43,9 @@ def build_scene(config: SynthConfig) -> Scene:
     irradiance = bake_irradiance(surfaces, shapes, density, lights, boxes)
     textures = [a * e[..., None] for a, e in zip(albedos, irradiance, strict=True)]
     layout = Layout(room_size=config.room_size, boxes=boxes, surfaces=surfaces)
-    return Scene(layout=layout, loop=loop, lights=lights, atlas=build_atlas(textures, density))
+    return Scene(
+        config=config, layout=layout, loop=loop, lights=lights, atlas=build_atlas(textures, density)
+    )
 
 
 def camera_rays(K_33: np.ndarray, width: int, height: int) -> np.ndarray:
@@ -56,9 +59,9 @@ def camera_rays(K_33: np.ndarray, width: int, height: int) -> np.ndarray:
 
 def mip_level(
     scene: Scene,
-    sid_N: np.ndarray,
-    depth_N: np.ndarray,
-    d_cam_2N: np.ndarray,
+    sid_HW: np.ndarray,
+    depth_HW: np.ndarray,
+    d_cam_2HW: np.ndarray,
     world_from_cam_44: np.ndarray,
     K_33: np.ndarray,
 ) -> np.ndarray:
@@ -69,19 +72,19 @@ def mip_level(
     """
     K_inv = np.linalg.inv(K_33)
     normal_cam_S3 = (scene.layout.surfaces.normal_S3 @ world_from_cam_44[:3, :3]).astype(np.float32)
-    n = normal_cam_S3[sid_N]
-    xc, yc = d_cam_2N
-    n_dot_d = n[:, 0] * xc + n[:, 1] * yc + n[:, 2]
+    n = normal_cam_S3.T
+    xc, yc = d_cam_2HW
+    n_dot_d = n[0][sid_HW] * xc + n[1][sid_HW] * yc + n[2][sid_HW]
     n_dot_d = np.where(np.abs(n_dot_d) < 1e-6, np.float32(1e-6), n_dot_d)
     d_sq = xc * xc + yc * yc + 1.0
     largest = None
     for axis in range(2):
         e = K_inv[:, axis].astype(np.float32)
-        q = (n @ e) / n_dot_d
+        q = (normal_cam_S3 @ e)[sid_HW] / n_dot_d
         e_dot_d = e[0] * xc + e[1] * yc
         length_sq = float(e @ e) - 2.0 * q * e_dot_d + q * q * d_sq
         largest = length_sq if largest is None else np.maximum(largest, length_sq)
-    footprint_sq = np.maximum(largest, 1e-20) * depth_N * depth_N
+    footprint_sq = np.maximum(largest, 1e-20) * depth_HW * depth_HW
     level = 0.5 * np.log2(footprint_sq) + np.float32(np.log2(scene.atlas.density))
     return np.clip(level, 0.0, LEVELS - 1.0)
 
@@ -98,19 +101,15 @@ def render_frame(
     d_cam = camera_rays(K_33, width, height)
     depth, sid, d_world = cast(scene.layout, world_from_cam_44, K_33, d_cam)
     surfaces = scene.layout.surfaces
-    sid_N = sid.reshape(-1)
-    depth_N = depth.reshape(-1)
     # Hit points relative to the camera centre: t * d (float32 is exact to microns here).
-    rel_N3 = [depth_N * d_world[i].reshape(-1) for i in range(3)]
+    rel = [depth * d_world[i] for i in range(3)]
     rel_origin_S3 = surfaces.origin_S3 - world_from_cam_44[:3, 3]
     tex = []
     for axes_S3 in (surfaces.axis_u_S3, surfaces.axis_v_S3):
-        a = axes_S3.astype(np.float32)[sid_N]
+        a = axes_S3.astype(np.float32)
         offset_S = np.einsum("si,si->s", rel_origin_S3, axes_S3).astype(np.float32)
-        tex.append(
-            a[:, 0] * rel_N3[0] + a[:, 1] * rel_N3[1] + a[:, 2] * rel_N3[2] - offset_S[sid_N]
-        )
-    level = mip_level(scene, sid_N, depth_N, d_cam.reshape(2, -1), world_from_cam_44, K_33)
-    rgb = scene.atlas.sample(sid_N, tex[0], tex[1], level)
-    rgb_HW3 = np.clip(rgb + 0.5, 0.0, 255.0).astype(np.uint8).reshape(height, width, 3)
-    return rgb_HW3, depth
+        tex.append(a[sid, 0] * rel[0] + a[sid, 1] * rel[1] + a[sid, 2] * rel[2] - offset_S[sid])
+    level = mip_level(scene, sid, depth, d_cam, world_from_cam_44, K_33)
+    rgb = scene.atlas.sample(sid, tex[0], tex[1], level)
+    rgb += 0.5
+    return rgb.astype(np.uint8), depth

@@ -203,8 +203,9 @@ def surface_albedo(
     Texel (row j, column i) covers u in [i, i + 1) / density, v in [j, j + 1) / density.
     Hidden surfaces get one flat texel (they are never seen).
     """
+    # Hues of successive surfaces are spread by the golden ratio from a per-seed start.
+    hue = (rng_stream(seed, TEXTURE_KEY).uniform() + GOLDEN * surface_index) % 1.0
     base_rng = rng_stream(seed, TEXTURE_KEY, surface_index, 0)
-    hue = (base_rng.uniform() + GOLDEN * surface_index) % 1.0
     base = hsv_to_rgb(hue, base_rng.uniform(0.25, 0.7), base_rng.uniform(0.35, 0.75))
     if hidden:
         return np.broadcast_to(base.astype(np.float32), (1, 1, 3)).copy()

@@ -12,6 +12,8 @@ import os
 import shutil
 import tempfile
 import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 
@@ -29,12 +31,13 @@ from rich.progress import (
 from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.synth.config import SynthConfig, intrinsics, rng_stream
 from reloc_cli.synth.render import Scene, build_scene, render_frame
-from reloc_cli.synth.trajectories import nearest_view_errors, sequence_world_from_cam
+from reloc_cli.synth.trajectories import loop_shape, nearest_view_errors, sequence_world_from_cam
 
 TRAJECTORY_KEY = 3
 FORMAT_NAME = "reloc-synth"
 FORMAT_VERSION = 1
 INFO_FILE = "synth.json"
+WRITER_THREADS = 2
 
 
 @dataclass(frozen=True)
@@ -45,14 +48,13 @@ class SequencePlan:
     world_from_cam_F44: np.ndarray
 
 
-def plan_sequences(config: SynthConfig, scene: Scene) -> list[SequencePlan]:
-    """All sequences: seq-01.. are the train ones, then the test ones."""
+def plan_sequences(config: SynthConfig) -> list[SequencePlan]:
+    """All sequences' poses: seq-01.. are the train ones, then the test ones (no rendering)."""
+    loop = loop_shape(config.room_size, config.view_spread)
     plans = []
     for k in range(config.total_sequences):
         rng = rng_stream(config.seed, TRAJECTORY_KEY, k)
-        poses = sequence_world_from_cam(
-            scene.loop, config.frames_per_sequence, config.view_spread, rng
-        )
+        poses = sequence_world_from_cam(loop, config.frames_per_sequence, config.view_spread, rng)
         split = "train" if k < config.train_sequences else "test"
         plans.append(SequencePlan(f"seq-{k + 1:02d}", k + 1, split, poses))
     return plans
@@ -105,7 +107,11 @@ def _progress(enabled: bool) -> Progress:
 
 
 def render_dataset(
-    out: Path, config: SynthConfig, progress: bool = True, overwrite: bool = False
+    out: Path,
+    config: SynthConfig,
+    progress: bool = True,
+    overwrite: bool = False,
+    scene: Scene | None = None,
 ) -> Path:
     """Render the scene of ``config`` into ``out`` (7-Scenes layout); returns ``out``.
 
@@ -114,14 +120,16 @@ def render_dataset(
     OpenCV camera axes in metres), ``TrainSplit.txt`` / ``TestSplit.txt``,
     ``intrinsics.txt`` (3x3 K) and ``synth.json`` (config and scene description).
     An existing non-empty ``out`` is replaced only with ``overwrite`` and only if
-    it is a synthetic scene itself.
+    it is a synthetic scene itself. ``scene`` reuses a ``build_scene(config)``.
     """
+    if scene is not None and scene.config != config:
+        raise ValueError("the scene was built from another config")
     out = Path(out)
     check_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
     try:
-        info = _render_into(tmp, config, progress)
+        info = _render_into(tmp, config, progress, scene)
         (tmp / INFO_FILE).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
         _move_into_place(tmp, out)
     except BaseException:
@@ -142,32 +150,41 @@ def _move_into_place(tmp: Path, out: Path) -> None:
     shutil.rmtree(trash, ignore_errors=True)
 
 
-def _render_into(folder: Path, config: SynthConfig, progress: bool) -> dict:
+def _render_into(folder: Path, config: SynthConfig, progress: bool, scene: Scene | None) -> dict:
     K = intrinsics(config)
     total = config.frames_per_sequence * config.total_sequences
     bar = _progress(progress)
     with bar:
         build = bar.add_task("building textures", total=None, fps="")
-        scene = build_scene(config)
+        scene = build_scene(config) if scene is None else scene
         bar.update(build, total=1, completed=1)
-        plans = plan_sequences(config, scene)
+        plans = plan_sequences(config)
         task = bar.add_task("rendering", total=total, fps="")
         depth_samples = []
         render_started = time.perf_counter()
         done = 0
-        for plan in plans:
-            seq_folder = folder / plan.name
-            seq_folder.mkdir()
-            bar.update(task, description=f"rendering {plan.name} ({plan.split})")
-            for i, world_from_cam in enumerate(plan.world_from_cam_F44):
-                rgb, depth = render_frame(scene, world_from_cam, K, config.width, config.height)
-                _write_frame(seq_folder, i, rgb, depth, world_from_cam)
-                depth_samples.append(
-                    depth[:: max(1, config.height // 24), :: max(1, config.width // 32)]
-                )
-                done += 1
-                fps = done / max(time.perf_counter() - render_started, 1e-9)
-                bar.update(task, advance=1, fps=f"{fps:.1f} frames/s")
+        # PNG encoding (cv2 releases the GIL) overlaps the next frame's rendering.
+        with ThreadPoolExecutor(max_workers=WRITER_THREADS) as pool:
+            pending: deque[Future] = deque()
+            for plan in plans:
+                seq_folder = folder / plan.name
+                seq_folder.mkdir()
+                bar.update(task, description=f"rendering {plan.name} ({plan.split})")
+                for i, world_from_cam in enumerate(plan.world_from_cam_F44):
+                    rgb, depth = render_frame(scene, world_from_cam, K, config.width, config.height)
+                    pending.append(
+                        pool.submit(_write_frame, seq_folder, i, rgb, depth, world_from_cam)
+                    )
+                    while len(pending) > 2 * WRITER_THREADS:
+                        pending.popleft().result()
+                    depth_samples.append(
+                        depth[:: max(1, config.height // 24), :: max(1, config.width // 32)]
+                    )
+                    done += 1
+                    fps = done / max(time.perf_counter() - render_started, 1e-9)
+                    bar.update(task, advance=1, fps=f"{fps:.1f} frames/s")
+            while pending:
+                pending.popleft().result()
     _write_splits(folder, plans)
     (folder / "intrinsics.txt").write_text(format_matrix(K))
     return describe(config, scene, plans, K, np.concatenate([d.ravel() for d in depth_samples]))
