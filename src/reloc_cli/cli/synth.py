@@ -28,7 +28,9 @@ def register(app: typer.Typer) -> None:
     @app.command("synth", help=HELP)
     @handle_errors
     def synth(
-        out: Annotated[Path, typer.Argument(help="Folder to create.", file_okay=False)],
+        out: Annotated[
+            Path, typer.Argument(help="Folder to create (refused if it exists and is not empty).")
+        ],
         frames: Annotated[int, typer.Option("--frames", help="Frames per sequence.")] = 100,
         train_sequences: Annotated[
             int, typer.Option("--train-sequences", help="Number of training sequences.")

@@ -89,6 +89,10 @@ class SynthConfig:
     def total_sequences(self) -> int:
         return self.train_sequences + self.test_sequences
 
+    def scene_key(self) -> tuple:
+        """The fields that build_scene depends on (not frames, sequences or image size)."""
+        return (self.seed, self.room_size, self.objects, self.texture_density, self.view_spread)
+
     @property
     def texture_density(self) -> float:
         """Texels per metre actually used (the explicit value or the width-scaled default)."""

@@ -29,7 +29,7 @@ SMOOTH_NOISE_DENSITY = 100.0
 """Texels per metre at which the smooth octaves (all but the last) are summed."""
 SHAPE_BANDS_M = (0.2, 0.1, 0.05, 0.025, 0.0125, 0.008)
 """Smallest shape radius of each band; a band spans radii [r, 2r]."""
-SHAPE_COVERAGE = (0.7, 0.55, 0.45, 0.3, 0.2, 0.15)
+SHAPE_COVERAGE = (0.7, 0.55, 0.45, 0.35, 0.3, 0.25)
 """Mean number of shapes of a band covering a point."""
 SHAPE_COLOUR_MIX = ((0.75, 1.0), (0.65, 1.0), (0.5, 0.95), (0.4, 0.9), (0.35, 0.8), (0.3, 0.7))
 """Range of the weight of a shape's random colour against the colour beneath it."""

@@ -122,12 +122,16 @@ def render_dataset(
     An existing non-empty ``out`` is replaced only with ``overwrite`` and only if
     it is a synthetic scene itself. ``scene`` reuses a ``build_scene(config)``.
     """
-    if scene is not None and scene.config != config:
-        raise ValueError("the scene was built from another config")
-    out = Path(out)
-    check_target(out, overwrite)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    if scene is not None and scene.config.scene_key() != config.scene_key():
+        raise ValueError("the scene was built from a config with another room or textures")
+    given = Path(out)
+    check_target(given, overwrite)
+    out = given.resolve()  # "." or "a/.." have no usable name or parent otherwise
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", suffix=".partial", dir=out.parent))
+    except OSError as exc:
+        raise InputError(f"cannot create the output folder: {exc.strerror}", path=given) from exc
     try:
         info = _render_into(tmp, config, progress, scene)
         (tmp / INFO_FILE).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
@@ -135,7 +139,7 @@ def render_dataset(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    return out
+    return given
 
 
 def _move_into_place(tmp: Path, out: Path) -> None:
