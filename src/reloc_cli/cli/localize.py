@@ -1,11 +1,116 @@
-"""`reloc localize` (placeholder until its issue lands)."""
+"""`reloc localize`: parse options into a LocalizeConfig, call localize(), render a summary."""
 
 from __future__ import annotations
 
+from collections import Counter
+from pathlib import Path
+from typing import TYPE_CHECKING, Annotated
+
 import typer
+from rich.table import Table
+
+from reloc_cli.cli.common import console, handle_errors
+from reloc_cli.cli.options import DeviceOption, OverwriteOption, QuietOption, SeedOption
+from reloc_cli.solver.base import SOLVERS, SolverOptions
+
+if TYPE_CHECKING:
+    from reloc_cli.localization.localize import LocalizeSummary
+
+HELP = """Estimate the camera pose of images with a trained network and RANSAC.
+
+The network predicts a world coordinate for every 8x8 block of the image, resized to the height the model was trained at (K alike). RANSAC draws --hypotheses P3P hypotheses from sets of 4 correspondences (the fourth checks them), scores each by its inlier count under --threshold pixels of the resized image, and refines the best on its inliers.
+
+Writes one line per image (name qw qx qy qz tx ty tz inliers ms status: cam_from_world, quaternion w first, metres) and a JSON side file <out>.json with the model, solver, options and timings. A frame that cannot be solved is written as failed with its reason.
+
+Examples: reloc localize --scene scene.h5 --split test --model run/ --out poses.txt | reloc localize 'img/*.png' --focal 525 --model run/ --out poses.txt --solver opencv
+"""
+
+
+def render_summary(summary: LocalizeSummary) -> Table:
+    table = Table(title="reloc localize", show_edge=False)
+    for col in ("images", "solved", "failed", "median network ms", "median solver ms"):
+        table.add_column(col, justify="right")
+    table.add_row(
+        str(summary.num_images),
+        str(summary.num_solved),
+        str(summary.num_failed),
+        f"{summary.median_network_ms:.1f}",
+        f"{summary.median_solver_ms:.1f}",
+    )
+    return table
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("localize", help="Not implemented yet.")
-    def _cmd() -> None:
-        raise typer.Exit(code=2)
+    @app.command("localize", help=HELP)
+    @handle_errors
+    def localize_cmd(
+        images: Annotated[
+            list[str] | None,
+            typer.Argument(
+                help="Image files, folders or globs (quote globs); or use --scene.",
+                show_default=False,
+            ),
+        ] = None,
+        model: Annotated[
+            Path, typer.Option("--model", help="Run folder (or checkpoint.pt) of `reloc train`.")
+        ] = ...,  # type: ignore[assignment]
+        out: Annotated[
+            Path, typer.Option("--out", help="Pose file to write.", dir_okay=False)
+        ] = ...,  # type: ignore[assignment]
+        scene: Annotated[
+            Path | None,
+            typer.Option("--scene", help="Scene file of `reloc prepare`.", dir_okay=False),
+        ] = None,
+        split: Annotated[str, typer.Option("--split", help="Split of --scene.")] = "test",
+        focal: Annotated[
+            float | None,
+            typer.Option(
+                "--focal",
+                help="Focal length (px) of loose images; principal point at the image centre.",
+            ),
+        ] = None,
+        intrinsics: Annotated[
+            str | None, typer.Option("--K", help="fx,fy,cx,cy of loose images (pixels).")
+        ] = None,
+        solver: Annotated[
+            str, typer.Option("--solver", help=f"Pose solver: {', '.join(SOLVERS)}.")
+        ] = "ours",
+        hypotheses: Annotated[
+            int, typer.Option("--hypotheses", help="RANSAC hypotheses (the paper: 256).")
+        ] = 256,
+        threshold: Annotated[
+            float, typer.Option("--threshold", help="Inlier threshold, pixels (the paper: 10).")
+        ] = 10.0,
+        batch_size: Annotated[
+            int, typer.Option("--batch-size", help="Images per network forward.")
+        ] = 1,
+        device: DeviceOption = "auto",
+        seed: SeedOption = 0,
+        overwrite: OverwriteOption = False,
+        quiet: QuietOption = False,
+    ) -> None:
+        from reloc_cli.localization.inputs import parse_intrinsics
+        from reloc_cli.localization.localize import LocalizeConfig, localize
+
+        config = LocalizeConfig(
+            model=model,
+            out=out,
+            images=tuple(images or ()),
+            scene=scene,
+            split=split,
+            focal=focal,
+            intrinsics=parse_intrinsics(intrinsics) if intrinsics is not None else None,
+            solver=solver,
+            solver_options=SolverOptions(hypotheses=hypotheses, threshold_px=threshold),
+            device=device,
+            seed=seed,
+            batch_size=batch_size,
+            overwrite=overwrite,
+        )
+        summary = localize(config, progress=not quiet)
+        if not quiet:
+            console.print(render_summary(summary))
+            reasons = Counter(f.reason for f in summary.frames if not f.record.ok)
+            for reason, n in reasons.most_common():
+                console.print(f"  failed ({reason}): {n}", highlight=False)
+        console.print(f"wrote {summary.out} and {summary.side_file}", highlight=False)

@@ -1,0 +1,140 @@
+"""What `reloc localize` runs on: query images and their intrinsics.
+
+Either loose images (files, folders, globs) with intrinsics from ``--focal`` or
+``--K``, or the frames of one split of a prepared scene (intrinsics from the
+scene). Every query carries its native size and K; the network's resizing
+happens later (``localize.py``).
+"""
+
+from __future__ import annotations
+
+import glob
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from reloc_cli.data.files import centre_K, image_size
+from reloc_cli.errors import ConfigError, InputError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
+_GLOB_CHARS = set("*?[")
+
+
+@dataclass(frozen=True)
+class QueryImage:
+    """One image to localize.
+
+    name: written to the pose file (a scene frame's name, or the path relative to
+        the common folder of all loose images); no spaces.
+    K: (3, 3) intrinsics of the image at its native (width, height).
+    """
+
+    name: str
+    path: Path
+    K: np.ndarray = field(repr=False)
+    width: int
+    height: int
+
+
+def _is_image(path: Path) -> bool:
+    return path.is_file() and path.suffix.lower() in IMAGE_SUFFIXES
+
+
+def expand_image_paths(patterns: list[str] | tuple[str, ...]) -> list[Path]:
+    """Files, folders (searched recursively for images) and globs -> sorted unique paths."""
+    found: list[Path] = []
+    for pattern in patterns:
+        path = Path(pattern)
+        if path.is_dir():
+            hits = sorted(p for p in path.rglob("*") if _is_image(p))
+            if not hits:
+                raise InputError(f"folder holds no images ({', '.join(IMAGE_SUFFIXES)})", path)
+        elif path.is_file():
+            hits = [path]
+        elif _GLOB_CHARS & set(pattern):
+            # glob.glob, not Path.glob: the pattern may be absolute.
+            matches = glob.glob(pattern, recursive=True)  # noqa: PTH207
+            hits = sorted(Path(p) for p in matches if _is_image(Path(p)))
+            if not hits:
+                raise InputError("pattern matches no images", pattern)
+        else:
+            raise InputError("image not found", path)
+        found.extend(hits)
+    unique: dict[Path, Path] = {}
+    for p in found:
+        unique.setdefault(p.resolve(), p)
+    return sorted(unique.values(), key=lambda p: str(p.resolve()))
+
+
+def _names(paths: list[Path]) -> list[str]:
+    """Each path relative to the common folder of all of them (posix)."""
+    resolved = [p.resolve() for p in paths]
+    root = Path(os.path.commonpath([str(p.parent) for p in resolved]))
+    names = [p.relative_to(root).as_posix() for p in resolved]
+    for name, path in zip(names, paths, strict=True):
+        if any(ch.isspace() for ch in name):
+            raise InputError(
+                "image names must not contain spaces (the pose file is space separated)", path
+            )
+    return names
+
+
+def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
+    """``fx,fy,cx,cy`` -> four floats; a ConfigError naming the expected form otherwise."""
+    parts = [p.strip() for p in text.split(",")]
+    try:
+        values = tuple(float(p) for p in parts)
+    except ValueError:
+        values = ()
+    if len(values) != 4 or not all(np.isfinite(values)) or values[0] <= 0 or values[1] <= 0:
+        raise ConfigError(f"--K must be fx,fy,cx,cy with positive focal lengths, got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def loose_images(
+    patterns: list[str] | tuple[str, ...],
+    focal: float | None,
+    intrinsics: tuple[float, float, float, float] | None,
+) -> list[QueryImage]:
+    """Loose images with intrinsics from ``--focal`` (principal point at the image
+    centre, ((W - 1) / 2, (H - 1) / 2)) or ``--K fx,fy,cx,cy`` (for every image)."""
+    if focal is None and intrinsics is None:
+        raise ConfigError(
+            "loose images need intrinsics: pass --focal F or --K fx,fy,cx,cy "
+            "(or localize a prepared scene with --scene)"
+        )
+    if focal is not None and intrinsics is not None:
+        raise ConfigError("pass either --focal or --K, not both")
+    if focal is not None and not (np.isfinite(focal) and focal > 0):
+        raise ConfigError(f"--focal must be a positive number of pixels, got {focal}")
+    paths = expand_image_paths(patterns)
+    queries = []
+    for name, path in zip(_names(paths), paths, strict=True):
+        width, height = image_size(path)
+        if intrinsics is not None:
+            fx, fy, cx, cy = intrinsics
+            K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+        else:
+            K = centre_K(float(focal), width, height)  # type: ignore[arg-type]
+        queries.append(QueryImage(name, path, K, width, height))
+    return queries
+
+
+def scene_images(scene_path: Path, split: str) -> tuple[list[QueryImage], str]:
+    """The frames of one split of a prepared scene, and the scene's name."""
+    from reloc_cli.scene.io import load_scene
+
+    scene = load_scene(scene_path)
+    frames = [f for f in scene.frames if f.split == split]
+    if not frames:
+        splits = sorted({f.split for f in scene.frames})
+        raise ConfigError(
+            f"scene {scene.name!r} has no {split!r} frames (its splits: {', '.join(splits)})"
+        )
+    queries = [
+        QueryImage(f.name, Path(f.image_path), np.asarray(f.K, float), f.width, f.height)
+        for f in frames
+    ]
+    return queries, scene.name

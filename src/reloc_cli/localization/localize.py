@@ -1,0 +1,351 @@
+"""`reloc localize` as a library: images -> network -> RANSAC -> pose file + JSON side file.
+
+Each image is resized as the model was trained (height = the model's
+image_height, width from the aspect rounded to a multiple of 8, area
+interpolation) and K is scaled alike (``geometry.scale_intrinsics``). Output cell
+(r, c) of the network is the pixel (8c + 3.5, 8r + 3.5) of that resized image
+(docs/conventions.md), so the solver works in resized-image pixels, where
+``threshold_px`` applies. A frame the solver cannot solve is written as failed
+with its reason, never with a made-up pose.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import cv2
+import numpy as np
+
+from reloc_cli import __version__
+from reloc_cli.atomic import write_text_atomic
+from reloc_cli.errors import CheckpointError, ConfigError, InputError
+from reloc_cli.geometry import scale_intrinsics
+from reloc_cli.localization.inputs import QueryImage, loose_images, scene_images
+from reloc_cli.localization.pose_file import PoseRecord, write_pose_file
+from reloc_cli.solver.base import SOLVERS, SolverOptions, solve_pose
+
+if TYPE_CHECKING:
+    import torch
+
+    from reloc_cli.training.checkpoint import InferenceModel
+
+STRIDE = 8
+SIDE_FORMAT = "reloc-localize"
+SIDE_VERSION = 1
+
+
+@dataclass(frozen=True)
+class LocalizeConfig:
+    """Everything `reloc localize` needs.
+
+    images: files, folders or globs of loose images (with ``focal`` or
+        ``intrinsics`` = (fx, fy, cx, cy)); or ``scene`` + ``split``, not both.
+    out: the pose file; the side file is ``<out>.json`` (e.g. poses.txt.json).
+    batch_size: images per network forward (images of one input size only).
+    """
+
+    model: Path
+    out: Path
+    images: tuple[str, ...] = ()
+    scene: Path | None = None
+    split: str = "test"
+    focal: float | None = None
+    intrinsics: tuple[float, float, float, float] | None = None
+    solver: str = "ours"
+    solver_options: SolverOptions = field(default_factory=SolverOptions)
+    device: str = "auto"
+    seed: int = 0
+    batch_size: int = 1
+    overwrite: bool = False
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """One image's outcome; ``record`` is what the pose file holds."""
+
+    record: PoseRecord
+    reason: str
+    detail: str
+    valid_points: int
+    input_size: tuple[int, int]  # (width, height) of the network input
+    network_ms: float
+    solver_ms: float
+
+
+@dataclass(frozen=True)
+class LocalizeSummary:
+    out: Path
+    side_file: Path
+    frames: list[FrameResult]
+
+    @property
+    def num_images(self) -> int:
+        return len(self.frames)
+
+    @property
+    def num_solved(self) -> int:
+        return sum(f.record.ok for f in self.frames)
+
+    @property
+    def num_failed(self) -> int:
+        return self.num_images - self.num_solved
+
+    @property
+    def median_network_ms(self) -> float:
+        return float(np.median([f.network_ms for f in self.frames])) if self.frames else 0.0
+
+    @property
+    def median_solver_ms(self) -> float:
+        return float(np.median([f.solver_ms for f in self.frames])) if self.frames else 0.0
+
+
+def side_file_path(out: Path) -> Path:
+    """``poses.txt`` -> ``poses.txt.json`` (what `reloc report` looks for)."""
+    out = Path(out)
+    return out.with_name(out.name + ".json")
+
+
+def _load_model(path: Path, device: torch.device) -> InferenceModel:
+    from reloc_cli.training.checkpoint import load_inference_model
+
+    return load_inference_model(path, device)
+
+
+def _load_rgb(path: Path) -> np.ndarray:
+    from reloc_cli.data.images import load_rgb
+
+    return load_rgb(path)
+
+
+def network_size(width: int, height: int, image_height: int) -> tuple[int, int]:
+    """(W, H) of the network input, as training resized its images."""
+    from reloc_cli.training.sampler import training_size
+
+    return training_size(width, height, image_height)
+
+
+def prepare_image(
+    rgb_HW3: np.ndarray, K_33: np.ndarray, image_height: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Resize to the network input (area interpolation) and scale K alike."""
+    H, W = rgb_HW3.shape[:2]
+    w, h = network_size(W, H, image_height)
+    if (w, h) != (W, H):
+        rgb_HW3 = cv2.resize(rgb_HW3, (w, h), interpolation=cv2.INTER_AREA)
+    return rgb_HW3, scale_intrinsics(K_33, w / W, h / H)
+
+
+def cell_pixels(out_h: int, out_w: int) -> np.ndarray:
+    """(out_h * out_w, 2) pixel of each output cell, row-major: (8c + 3.5, 8r + 3.5)."""
+    r, c = np.meshgrid(np.arange(out_h), np.arange(out_w), indexing="ij")
+    return np.stack([STRIDE * c + 3.5, STRIDE * r + 3.5], axis=-1).reshape(-1, 2).astype(float)
+
+
+def _queries(config: LocalizeConfig) -> tuple[list[QueryImage], str | None]:
+    if config.scene is not None:
+        if config.images:
+            raise ConfigError("pass images or --scene, not both")
+        if config.focal is not None or config.intrinsics is not None:
+            raise ConfigError("--focal / --K are for loose images; a scene has its own intrinsics")
+        return scene_images(config.scene, config.split)
+    if not config.images:
+        raise ConfigError("nothing to localize: pass image files, folders or globs, or --scene")
+    return loose_images(config.images, config.focal, config.intrinsics), None
+
+
+def _check_config(config: LocalizeConfig) -> None:
+    if config.solver not in SOLVERS:
+        raise ConfigError(f"unknown solver {config.solver!r}; choose one of {', '.join(SOLVERS)}")
+    if config.batch_size < 1:
+        raise ConfigError(f"--batch-size must be at least 1, got {config.batch_size}")
+    for path in (Path(config.out), side_file_path(config.out)):
+        if path.exists() and not config.overwrite:
+            raise ConfigError(f"{path} exists; pass --overwrite to replace it")
+    if Path(config.out).is_dir():
+        raise ConfigError(f"--out {config.out} is a folder; give a pose file name")
+
+
+def _batches(queries: list[QueryImage], image_height: int, batch_size: int) -> Iterator[list[int]]:
+    """Indices of consecutive queries sharing one network input size, batch_size at most."""
+    batch: list[int] = []
+    size = None
+    for i, q in enumerate(queries):
+        s = network_size(q.width, q.height, image_height)
+        if batch and (s != size or len(batch) == batch_size):
+            yield batch
+            batch = []
+        batch.append(i)
+        size = s
+    if batch:
+        yield batch
+
+
+def _forward(model: InferenceModel, images: list[np.ndarray], device) -> tuple[np.ndarray, float]:
+    """(B, 3, h, w) float64 world coordinates, and the forward time in ms."""
+    import torch
+
+    batch = torch.from_numpy(np.stack(images)).permute(0, 3, 1, 2).to(device)
+    batch = batch.float().div_(255.0)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    t0 = time.perf_counter()
+    with torch.inference_mode():
+        pred = model.net(batch)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    ms = (time.perf_counter() - t0) * 1e3
+    H, W = images[0].shape[:2]
+    expected = (len(images), 3, H // STRIDE, W // STRIDE)
+    if tuple(pred.shape) != expected:
+        raise RuntimeError(f"network returned {tuple(pred.shape)}, expected {expected}")
+    return pred.double().cpu().numpy(), ms
+
+
+def _solve_one(
+    q: QueryImage,
+    index: int,
+    pred_3hw: np.ndarray,
+    K_net: np.ndarray,
+    size: tuple[int, int],
+    network_ms: float,
+    config: LocalizeConfig,
+) -> FrameResult:
+    xyz_N3 = pred_3hw.reshape(3, -1).T
+    xy_N2 = cell_pixels(*pred_3hw.shape[1:])
+    rng = np.random.default_rng([config.seed, index])  # independent of batching
+    t0 = time.perf_counter()
+    est = solve_pose(xy_N2, xyz_N3, K_net, config.solver_options, rng, config.solver)
+    solver_ms = (time.perf_counter() - t0) * 1e3
+    status = "ok" if est.ok else f"failed:{est.reason}"
+    record = PoseRecord(q.name, est.cam_from_world, est.num_inliers, network_ms + solver_ms, status)
+    valid = int(np.isfinite(xyz_N3).all(axis=1).sum())
+    return FrameResult(record, est.reason, est.detail, valid, size, network_ms, solver_ms)
+
+
+def _progress(enabled: bool):
+    from rich.console import Console
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
+    return Progress(
+        TextColumn("[bold]localize"),
+        BarColumn(),
+        MofNCompleteColumn(),
+        TextColumn("solved {task.fields[solved]}"),
+        TimeRemainingColumn(),
+        console=Console(stderr=True),
+        disable=not enabled,
+        transient=True,  # the summary table replaces it (and an error stays one line)
+    )
+
+
+def localize(config: LocalizeConfig, progress: bool = True) -> LocalizeSummary:
+    """Localize every query image; write the pose file and its JSON side file."""
+    from reloc_cli.devices import resolve_device
+
+    _check_config(config)
+    queries, scene_name = _queries(config)
+    for q in queries:
+        if any(ch.isspace() for ch in q.name):
+            raise InputError(f"frame name {q.name!r} has spaces (the pose file is space separated)")
+    if not Path(config.model).exists():
+        raise CheckpointError(
+            "model not found (expected a run folder or a checkpoint file)", config.model
+        )
+    device = resolve_device(config.device)
+    model = _load_model(Path(config.model), device)
+    t_start = time.perf_counter()
+    results: list[FrameResult | None] = [None] * len(queries)
+    with _progress(progress) as bar:
+        task = bar.add_task("localize", total=len(queries), solved=0)
+        solved = 0
+        for batch in _batches(queries, model.image_height, config.batch_size):
+            prepared = [
+                prepare_image(_load_rgb(queries[i].path), queries[i].K, model.image_height)
+                for i in batch
+            ]
+            pred, ms = _forward(model, [img for img, _ in prepared], device)
+            for j, i in enumerate(batch):
+                img, K_net = prepared[j]
+                size = (img.shape[1], img.shape[0])
+                res = _solve_one(queries[i], i, pred[j], K_net, size, ms / len(batch), config)
+                results[i] = res
+                solved += res.record.ok
+                bar.update(task, advance=1, solved=solved)
+    frames = [r for r in results if r is not None]
+    summary = LocalizeSummary(Path(config.out), side_file_path(config.out), frames)
+    total_s = time.perf_counter() - t_start
+    write_pose_file(summary.out, [f.record for f in frames])
+    side = _side_content(config, model, scene_name, summary, total_s, device)
+    write_text_atomic(summary.side_file, json.dumps(side, indent=2, allow_nan=False) + "\n")
+    return summary
+
+
+def _side_content(
+    config: LocalizeConfig,
+    model: InferenceModel,
+    scene_name: str | None,
+    summary: LocalizeSummary,
+    total_s: float,
+    device,
+) -> dict[str, Any]:
+    def finite(x: float) -> float | None:
+        return float(x) if np.isfinite(x) else None
+
+    return {
+        "format": SIDE_FORMAT,
+        "version": SIDE_VERSION,
+        "reloc_version": __version__,
+        "pose_file": summary.out.name,
+        "poses": "cam_from_world, quaternion w first, translation in metres",
+        "model": str(Path(config.model).resolve()),
+        "arch": model.arch,
+        "iteration": int(model.iteration),
+        "loss_spec": model.loss_spec,
+        "model_image_height": int(model.image_height),
+        "scene": str(Path(config.scene).resolve()) if config.scene is not None else None,
+        "split": config.split if config.scene is not None else None,
+        "scene_name": scene_name if scene_name is not None else model.scene_name,
+        "intrinsics": "scene"
+        if config.scene is not None
+        else ({"focal": config.focal} if config.focal is not None else {"K": config.intrinsics}),
+        "solver": config.solver,
+        "solver_options": config.solver_options.to_dict(),
+        "seed": config.seed,
+        "device": str(device),
+        "batch_size": config.batch_size,
+        "counts": {
+            "images": summary.num_images,
+            "solved": summary.num_solved,
+            "failed": summary.num_failed,
+        },
+        "timing": {
+            "total_s": round(total_s, 3),
+            "median_network_ms": round(summary.median_network_ms, 3),
+            "median_solver_ms": round(summary.median_solver_ms, 3),
+        },
+        "frames": [
+            {
+                "name": f.record.name,
+                "status": "ok" if f.record.ok else "failed",
+                "reason": f.reason or None,
+                "detail": f.detail or None,
+                "inliers": f.record.inliers,
+                "valid_points": f.valid_points,
+                "input_size": list(f.input_size),
+                "network_ms": finite(round(f.network_ms, 3)),
+                "solver_ms": finite(round(f.solver_ms, 3)),
+            }
+            for f in summary.frames
+        ],
+    }
