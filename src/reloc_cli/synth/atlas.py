@@ -10,6 +10,7 @@ The bilinear fetches are cv2.remap's (1/32-texel weights), two per pixel.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import cv2
@@ -128,12 +129,18 @@ def _shelf_pack(shapes_hw: list[tuple[int, int]]) -> tuple[np.ndarray, int, int]
     return origins, width, y + shelf_h
 
 
-def build_atlas(textures: list[np.ndarray], density: float) -> TextureAtlas:
-    """Pack per-surface float32 RGB textures in [0, 1] into a mip-mapped atlas.
+def build_atlas(
+    shapes_hw: list[tuple[int, int]],
+    texture_of: Callable[[int], np.ndarray],
+    density: float,
+) -> TextureAtlas:
+    """Pack per-surface textures into a mip-mapped atlas.
 
-    Raises ConfigError when the atlas would be too large to sample.
+    ``texture_of(s)`` makes surface s's float32 RGB texture in [0, 1] of shape
+    ``shapes_hw[s]``; textures are made one at a time, so only the uint8 atlas
+    stays in memory. Raises ConfigError when the atlas would be too large to sample.
     """
-    origins, width, height = _shelf_pack([t.shape[:2] for t in textures])
+    origins, width, height = _shelf_pack(shapes_hw)
     # Level l sits right of level 0, below levels 1..l-1.
     level_x = [0] + [width] * (LEVELS - 1)
     level_y = [0] + [sum(height >> j for j in range(1, k)) for k in range(1, LEVELS)]
@@ -144,9 +151,12 @@ def build_atlas(textures: list[np.ndarray], density: float) -> TextureAtlas:
             f"{MAX_ATLAS_SIDE} a side): lower texels_per_metre or the room size"
         )
     image = np.zeros((total_h, total_w, 3), np.uint8)
-    S = len(textures)
+    S = len(shapes_hw)
     tables = np.zeros((4, S, LEVELS), np.float32)
-    for s, tex in enumerate(textures):
+    for s in range(S):
+        tex = texture_of(s)
+        if tex.shape[:2] != tuple(shapes_hw[s]):
+            raise ValueError(f"texture {s} has shape {tex.shape[:2]}, expected {shapes_hw[s]}")
         for k, level in enumerate(mip_chain(tex)):
             h, w = level.shape[:2]
             ox = level_x[k] + (int(origins[s, 0]) >> k)

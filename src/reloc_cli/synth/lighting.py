@@ -93,47 +93,44 @@ def irradiance_at(
     return E
 
 
-def bake_irradiance(
-    surfaces: Surfaces,
-    shapes_hw: list[tuple[int, int]],
-    density: float,
-    lights: tuple[Light, ...],
-    boxes: tuple[Box, ...],
+def irradiance_grids(
+    surfaces: Surfaces, lights: tuple[Light, ...], boxes: tuple[Box, ...]
 ) -> list[np.ndarray]:
-    """Per surface, the irradiance at each texel centre: (H, W) float32 maps."""
-    grids = []
-    points, normals = [], []
+    """Per surface, irradiance on a regular grid spanning it corner to corner (nv, nu)."""
+    shapes, points = [], []
     for s in range(len(surfaces)):
         w, h = surfaces.size_S2[s]
         nu, nv = math.ceil(w / GRID_M) + 1, math.ceil(h / GRID_M) + 1
         gu, gv = np.meshgrid(np.linspace(0.0, w, nu), np.linspace(0.0, h, nv))
-        pts = (
+        points.append(
             surfaces.origin_S3[s]
             + gu.reshape(-1, 1) * surfaces.axis_u_S3[s]
             + gv.reshape(-1, 1) * surfaces.axis_v_S3[s]
         )
-        grids.append((nv, nu, w, h))
-        points.append(pts)
-        normals.append(np.broadcast_to(surfaces.normal_S3[s], pts.shape))
-    E_all = irradiance_at(np.concatenate(points), np.concatenate(normals), lights, boxes)
+        shapes.append((nv, nu))
+    normals = np.concatenate(
+        [np.broadcast_to(surfaces.normal_S3[s], p.shape) for s, p in enumerate(points)]
+    )
+    E_all = irradiance_at(np.concatenate(points), normals, lights, boxes).astype(np.float32)
+    ends = np.cumsum([nv * nu for nv, nu in shapes])
+    return [E.reshape(shape) for E, shape in zip(np.split(E_all, ends[:-1]), shapes, strict=True)]
 
-    maps = []
-    start = 0
-    for s, (nv, nu, w, h) in enumerate(grids):
-        grid = E_all[start : start + nv * nu].reshape(nv, nu).astype(np.float32)
-        start += nv * nu
-        th, tw = shapes_hw[s]
-        # Texel centre (j + 0.5) / density metres -> grid coordinate in node units.
-        cu = (nu - 1) / max(w, 1e-9) / density
-        cv = (nv - 1) / max(h, 1e-9) / density
-        M = np.array([[cu, 0.0, 0.5 * cu], [0.0, cv, 0.5 * cv]])
-        maps.append(
-            cv2.warpAffine(
-                grid,
-                M,
-                (tw, th),
-                flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                borderMode=cv2.BORDER_REPLICATE,
-            ).reshape(th, tw)
-        )
-    return maps
+
+def irradiance_map(
+    grid: np.ndarray, size_m: np.ndarray, shape_hw: tuple[int, int], density: float
+) -> np.ndarray:
+    """A surface's irradiance grid interpolated to its texel centres: (H, W) float32."""
+    nv, nu = grid.shape
+    h, w = shape_hw
+    # Texel centre (j + 0.5) / density metres -> grid coordinate in node units.
+    cu = (nu - 1) / max(float(size_m[0]), 1e-9) / density
+    cv = (nv - 1) / max(float(size_m[1]), 1e-9) / density
+    M = np.array([[cu, 0.0, 0.5 * cu], [0.0, cv, 0.5 * cv]])
+    out = cv2.warpAffine(
+        grid,
+        M,
+        (w, h),
+        flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        borderMode=cv2.BORDER_REPLICATE,
+    )
+    return out.reshape(h, w)

@@ -8,10 +8,10 @@ import numpy as np
 
 from reloc_cli.synth.atlas import LEVELS, TextureAtlas, build_atlas
 from reloc_cli.synth.config import SynthConfig, rng_stream
-from reloc_cli.synth.lighting import Light, bake_irradiance, default_lights
+from reloc_cli.synth.lighting import Light, default_lights, irradiance_grids, irradiance_map
 from reloc_cli.synth.raycast import cast
 from reloc_cli.synth.room import Layout, build_surfaces, place_boxes
-from reloc_cli.synth.textures import surface_albedo
+from reloc_cli.synth.textures import surface_albedo, texture_shape
 from reloc_cli.synth.trajectories import LoopShape, loop_shape
 
 LAYOUT_KEY = 0
@@ -34,18 +34,22 @@ def build_scene(config: SynthConfig) -> Scene:
     boxes = place_boxes(config.objects, config.room_size, loop, rng_stream(config.seed, LAYOUT_KEY))
     surfaces = build_surfaces(config.room_size, boxes)
     density = config.texture_density
-    albedos = [
-        surface_albedo(surfaces.size_S2[s], density, s, config.seed, bool(surfaces.hidden_S[s]))
+    lights = default_lights(config.room_size)
+    irradiance = irradiance_grids(surfaces, lights, boxes)
+    shapes = [
+        (1, 1) if surfaces.hidden_S[s] else texture_shape(surfaces.size_S2[s], density)
         for s in range(len(surfaces))
     ]
-    lights = default_lights(config.room_size)
-    shapes = [a.shape[:2] for a in albedos]
-    irradiance = bake_irradiance(surfaces, shapes, density, lights, boxes)
-    textures = [a * e[..., None] for a, e in zip(albedos, irradiance, strict=True)]
+
+    def texture_of(s: int) -> np.ndarray:
+        size = surfaces.size_S2[s]
+        albedo = surface_albedo(size, density, s, config.seed, bool(surfaces.hidden_S[s]))
+        albedo *= irradiance_map(irradiance[s], size, shapes[s], density)[..., None]
+        return albedo
+
     layout = Layout(room_size=config.room_size, boxes=boxes, surfaces=surfaces)
-    return Scene(
-        config=config, layout=layout, loop=loop, lights=lights, atlas=build_atlas(textures, density)
-    )
+    atlas = build_atlas(shapes, texture_of, density)
+    return Scene(config=config, layout=layout, loop=loop, lights=lights, atlas=atlas)
 
 
 def camera_rays(K_33: np.ndarray, width: int, height: int) -> np.ndarray:
