@@ -183,7 +183,9 @@ def test_opencv_camera_axes(dataset):
 
 
 def test_same_seed_same_bytes_other_seed_differs(tmp_path):
-    config = replace(SMALL, frames_per_sequence=2, train_sequences=1, test_sequences=1)
+    config = replace(
+        SMALL, width=96, height=72, frames_per_sequence=2, train_sequences=1, test_sequences=1
+    )
     a = render_dataset(tmp_path / "a", config, progress=False)
     b = render_dataset(tmp_path / "b", config, progress=False)
     c = render_dataset(tmp_path / "c", replace(config, seed=4), progress=False)
