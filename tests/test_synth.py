@@ -164,6 +164,26 @@ def test_written_layout(dataset):
     np.testing.assert_array_equal(world_from_cam, plan_sequences(SMALL)[1].world_from_cam_F44[7])
 
 
+def test_the_7scenes_reader_reads_it(dataset):
+    from reloc_cli.data.read import read_dataset
+
+    frames = read_dataset(dataset)
+    assert len(frames) == 3 * 24
+    assert {f.sequence: f.split for f in frames} == {
+        "seq-01": "train",
+        "seq-02": "train",
+        "seq-03": "test",
+    }
+    frame = next(f for f in frames if f.name == "seq-03/frame-000005")
+    np.testing.assert_array_equal(frame.K, intrinsics(SMALL))
+    assert (frame.width, frame.height) == (160, 120)
+    assert frame.depth_registered and frame.depth_scale == 1000.0
+    assert frame.depth_path == dataset.resolve() / "seq-03" / "frame-000005.depth.png"
+    np.testing.assert_allclose(
+        frame.world_from_cam, plan_sequences(SMALL)[2].world_from_cam_F44[5], atol=1e-12
+    )
+
+
 def test_opencv_camera_axes(dataset):
     K = np.loadtxt(dataset / "intrinsics.txt")
     for i in (0, 8, 16):
