@@ -116,12 +116,13 @@ def reprojection_inliers(
     threshold_px: float,
 ) -> np.ndarray:
     """(N,) bool: in front of the camera and reprojected within threshold_px (float64)."""
-    pts = xyz_N3 @ cam_from_world_44[:3, :3].T + cam_from_world_44[:3, 3]
-    z = pts[:, 2]
+    R, t = cam_from_world_44[:3, :3], cam_from_world_44[:3, 3]
+    X, Y, Z = (xyz_N3 @ R[k] + t[k] for k in range(3))
     with np.errstate(divide="ignore", invalid="ignore"):
-        uv = (pts[:, :2] / z[:, None]) @ K_33[:2, :2].T + K_33[:2, 2]
-        err2 = np.sum((uv - xy_N2) ** 2, axis=1)
-    return (z > 0) & (err2 < threshold_px * threshold_px)
+        x, y = X / Z, Y / Z
+    du = K_33[0, 0] * x + K_33[0, 1] * y + K_33[0, 2] - xy_N2[:, 0]
+    dv = K_33[1, 1] * y + K_33[1, 2] - xy_N2[:, 1]
+    return (Z > 0) & (du * du + dv * dv < threshold_px * threshold_px)
 
 
 def _valid_input(
@@ -140,7 +141,7 @@ def _valid_input(
             len(xy), "too-few-valid-points", f"{n_keep} finite correspondences, need {MIN_POINTS}"
         )
     else:
-        xyz_k, xy_k = xyz[keep], xy[keep]
+        xyz_k, xy_k = (xyz, xy) if n_keep == len(xy) else (xyz[keep], xy[keep])
         extent = np.abs(xyz_k - xyz_k[0]).max()
         if extent <= 1e-9 * (1.0 + np.abs(xyz_k[0]).max()):
             result = failed(len(xy), "degenerate-points", "all 3D points coincide")
@@ -169,6 +170,8 @@ def solve_pose(
     if early is not None:
         return early
     module = importlib.import_module(_MODULES[solver])
+    if keep.all():  # the common case: no copies
+        return module.solve(xy, xyz, K, options, rng)
     est: PoseEstimate = module.solve(xy[keep], xyz[keep], K, options, rng)
     mask = np.zeros(len(xy), bool)
     mask[keep] = est.inlier_mask

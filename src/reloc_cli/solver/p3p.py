@@ -129,15 +129,24 @@ def _components(a_S33: np.ndarray) -> list[list[np.ndarray]]:
     return [[a_S33[:, i, k] for k in range(3)] for i in range(3)]
 
 
+_SMALL_D = 1e-4  # |D(v)| below which u = N / D is re-derived (D's coefficients are O(1))
+
+
 def _pick_u(Nv, Dv, qv, v, c12, c23, k1, k2) -> np.ndarray:
-    """u for each root v: N(v) / D(v), or where that is 0 / 0 (a double root, e.g. the
-    symmetric cos12 = cos23 case) a root of the third equation in u,
-    u^2 - 2 u cos12 + 1 - k2 q(v) = 0, with the sign alternating over the slots so
-    that the two slots of a double root get the two solutions."""
-    c12, c23, k1, k2 = (x[:, None] for x in (c12, c23, k1, k2))
+    """u for each root v: N(v) / D(v); where D(v) ~ 0 (a double root, e.g. the
+    symmetric cos12 = cos23 case, where N / D is 0 / 0) the better fitting root of
+    the third equation in u, u^2 - 2 u cos12 + 1 - k2 q(v) = 0, with the sign
+    alternating over the slots so that the two slots of a double root get both."""
+    small = np.abs(Dv) < _SMALL_D
+    u = Nv / np.where(small, 1.0, Dv)
+    if not small.any():
+        return u
+    s_idx, k_idx = np.nonzero(small)
+    c12, c23, k1, k2 = (x[s_idx] for x in (c12, c23, k1, k2))
+    v, qv, Nv, Dv = (x[s_idx, k_idx] for x in (v, qv, Nv, Dv))
     with np.errstate(invalid="ignore", divide="ignore"):
         u_nd = Nv / Dv
-        sign = np.where(np.arange(v.shape[1]) % 2 == 0, -1.0, 1.0)
+        sign = np.where(k_idx % 2 == 0, -1.0, 1.0)
         u_e3 = c12 + sign * np.sqrt(c12 * c12 - 1.0 + k2 * qv)
 
         def residual(u):  # first and third side equations, divided by s1^2
@@ -146,7 +155,8 @@ def _pick_u(Nv, Dv, qv, v, c12, c23, k1, k2) -> np.ndarray:
             r = np.abs(r1) + np.abs(r3)
             return np.where(np.isfinite(r), r, np.inf)
 
-        return np.where(residual(u_e3) < residual(u_nd), u_e3, u_nd)
+        u[s_idx, k_idx] = np.where(residual(u_e3) < residual(u_nd), u_e3, u_nd)
+    return u
 
 
 def p3p_distances(bearings_S33: np.ndarray, world_S33: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -220,13 +230,17 @@ def frames_to_cam_from_world(
 
     R = F_cam F_world^T (frames as columns), t = X1_cam - R P1_world.
     """
-    shape = np.broadcast(frame_cam[0][0], frame_world[0][0]).shape
-    out = np.zeros((*shape, 4, 4))
-    for i in range(3):
-        for j in range(3):
-            out[..., i, j] = sum(frame_cam[k][i] * frame_world[k][j] for k in range(3))
-    for i in range(3):
-        out[..., i, 3] = X1_cam[i] - sum(out[..., i, j] * P1_world[j] for j in range(3))
+
+    def stack(frame: tuple) -> np.ndarray:  # (..., 3, 3), column k = e_k
+        return np.stack([np.stack(np.broadcast_arrays(*e), axis=-1) for e in frame], axis=-1)
+
+    F_cam, F_world = np.broadcast_arrays(stack(frame_cam), stack(frame_world))
+    R = F_cam @ np.swapaxes(F_world, -1, -2)
+    X1 = np.stack(np.broadcast_arrays(*X1_cam), axis=-1)
+    P1 = np.stack(np.broadcast_arrays(*P1_world), axis=-1)
+    out = np.zeros((*R.shape[:-2], 4, 4))
+    out[..., :3, :3] = R
+    out[..., :3, 3] = X1 - (R @ P1[..., None])[..., 0]
     out[..., 3, 3] = 1.0
     return out
 

@@ -24,8 +24,8 @@ from reloc_cli.solver.p3p import frames_to_cam_from_world, p3p_distances, triang
 from reloc_cli.solver.refine import refine_cam_from_world
 
 _SCORE_CHUNK = 32  # hypotheses per GEMM: keeps the (chunk, N) error block in cache
-_FIRST_BATCH = 64  # sets in the first batch when stopping early
-_MIN_BATCH = 32  # smaller batches cost more in numpy call overhead than they save
+_FIRST_BATCH = 128  # sets in the first batch when stopping early (w = 0.5 needs 143)
+_MIN_BATCH = 64  # smaller batches cost more in numpy call overhead than they save
 
 
 def draw_minimal_sets(rng: np.random.Generator, num_points: int, num_sets: int) -> np.ndarray:
@@ -52,44 +52,51 @@ def hypotheses_from_sets(
     Returns (cam_from_world_M44, accepted set indices (M,)).
     """
     S = len(sets_S4)
-    dist_S43, valid_S4 = p3p_distances(bearings_N3[sets_S4[:, :3]], xyz_N3[sets_S4[:, :3]])
+    P = xyz_N3[sets_S4]  # (S, 4, 3)
+    dist_S43, valid_S4 = p3p_distances(bearings_N3[sets_S4[:, :3]], P[:, :3])
+    # World side once per set: the triangle frame and the fourth point in it.
+    Pw = [tuple(np.ascontiguousarray(P[:, i, k]) for k in range(3)) for i in range(4)]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        F_world = triangle_frame(*Pw[:3])
+    d4 = tuple(Pw[3][k] - Pw[0][k] for k in range(3))
+    w4_S = [F_world[a][0] * d4[0] + F_world[a][1] * d4[1] + F_world[a][2] * d4[2] for a in range(3)]
+    # Camera side per valid candidate (compacted: about 1.5 of the 4 slots are valid).
     set_idx, slot = np.nonzero(valid_S4)
     if len(set_idx) == 0:
         return np.zeros((0, 4, 4)), np.zeros(0, np.int64)
-    ids = sets_S4[set_idx]  # (M, 4) point indices per candidate
+    ids = sets_S4[set_idx]
     dist = dist_S43[set_idx, slot]  # (M, 3)
     X = [tuple(dist[:, i] * bearings_N3[ids[:, i], k] for k in range(3)) for i in range(3)]
-    Pw = [tuple(xyz_N3[ids[:, i], k] for k in range(3)) for i in range(4)]
-    F_cam = triangle_frame(*X)
-    F_world = triangle_frame(*Pw[:3])
-    # The fourth point in world-triangle coordinates, then in the camera frame.
-    d4 = tuple(Pw[3][k] - Pw[0][k] for k in range(3))
-    w4 = [sum(F_world[a][k] * d4[k] for k in range(3)) for a in range(3)]
-    X4 = [X[0][k] + sum(w4[a] * F_cam[a][k] for a in range(3)) for k in range(3)]
+    w4 = [c[set_idx] for c in w4_S]
     with np.errstate(invalid="ignore", divide="ignore"):
+        F_cam = triangle_frame(*X)
+        X4 = [
+            X[0][k] + w4[0] * F_cam[0][k] + w4[1] * F_cam[1][k] + w4[2] * F_cam[2][k]
+            for k in range(3)
+        ]
         x, y = X4[0] / X4[2], X4[1] / X4[2]
         du = K_33[0, 0] * x + K_33[0, 1] * y + K_33[0, 2] - xy_N2[ids[:, 3], 0]
         dv = K_33[1, 1] * y + K_33[1, 2] - xy_N2[ids[:, 3], 1]
         err2 = du * du + dv * dv
-    err2 = np.where((X4[2] > 0) & np.isfinite(err2), err2, np.inf)
-    best = np.full(S, np.inf)
-    np.minimum.at(best, set_idx, err2)
-    # The candidate that reaches its set's minimum (first one on a tie).
-    is_best = (err2 == best[set_idx]) & (err2 < threshold_px * threshold_px)
-    first = np.zeros(len(set_idx), bool)
-    _, pos = np.unique(set_idx[is_best], return_index=True)
-    first[np.flatnonzero(is_best)[pos]] = True
-    if not first.any():
+    # The candidate that fits the fourth point best, per set; a miss rejects the set.
+    err2_S4 = np.full((S, 4), np.inf)
+    err2_S4[set_idx, slot] = np.where((X4[2] > 0) & np.isfinite(err2), err2, np.inf)
+    best_slot = np.argmin(err2_S4, axis=1)
+    keep = np.flatnonzero(err2_S4[np.arange(S), best_slot] < threshold_px * threshold_px)
+    if len(keep) == 0:
         return np.zeros((0, 4, 4)), np.zeros(0, np.int64)
-    sel = np.flatnonzero(first)
+    # Back to candidate rows: position of (set, slot) in the compacted arrays.
+    row_of = np.full((S, 4), -1)
+    row_of[set_idx, slot] = np.arange(len(set_idx))
+    rows = row_of[keep, best_slot[keep]]
     cam_from_world = frames_to_cam_from_world(
-        tuple(tuple(c[sel] for c in e) for e in F_cam),
-        tuple(tuple(c[sel] for c in e) for e in F_world),
-        tuple(c[sel] for c in X[0]),
-        tuple(c[sel] for c in Pw[0]),
+        tuple(tuple(c[rows] for c in e) for e in F_cam),
+        tuple(tuple(c[keep] for c in e) for e in F_world),
+        tuple(c[rows] for c in X[0]),
+        tuple(c[keep] for c in Pw[0]),
     )
     ok = np.isfinite(cam_from_world).all(axis=(1, 2))
-    return cam_from_world[ok], set_idx[sel][ok]
+    return cam_from_world[ok], keep[ok]
 
 
 def _normalisers(xyz_N3: np.ndarray, K_33: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:

@@ -3,6 +3,7 @@
 Residuals are pixel reprojection errors with the full K (skew, fx != fy, any
 principal point). The update is a left perturbation: cam_from_world <-
 [Exp(omega) | v] cam_from_world, so d(X_cam)/d(omega) = -[X_cam]x, d(X_cam)/dv = I.
+The Jacobian is built transposed, (6, 2N) contiguous, so J^T J is one small GEMM.
 """
 
 from __future__ import annotations
@@ -24,34 +25,41 @@ def _so3_exp(omega_3: np.ndarray) -> np.ndarray:
     return np.eye(3) + np.sin(theta) / theta * W + (1.0 - np.cos(theta)) / theta**2 * (W @ W)
 
 
-def _residuals(R: np.ndarray, t: np.ndarray, xy_N2, xyz_N3, K_33) -> tuple[np.ndarray, ...]:
-    pts = xyz_N3 @ R.T + t
-    z = pts[:, 2]
-    x, y = pts[:, 0] / z, pts[:, 1] / z
-    u = K_33[0, 0] * x + K_33[0, 1] * y + K_33[0, 2]
-    v = K_33[1, 1] * y + K_33[1, 2]
-    return pts, z, x, y, np.stack([u - xy_N2[:, 0], v - xy_N2[:, 1]], axis=1)
+class _Problem:
+    """Points in camera coordinates for one pose, their residuals and Jacobian."""
 
+    def __init__(self, R, t, xyT_2N, xyzT_3N, K_33):
+        self.K = K_33
+        self.X, self.Y, self.Z = (R[k] @ xyzT_3N + t[k] for k in range(3))
+        self.in_front = bool(np.all(self.Z > 0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            self.inv_z = 1.0 / self.Z
+        self.x, self.y = self.X * self.inv_z, self.Y * self.inv_z
+        r = np.empty((2, len(self.Z)))
+        r[0] = K_33[0, 0] * self.x + K_33[0, 1] * self.y + K_33[0, 2] - xyT_2N[0]
+        r[1] = K_33[1, 1] * self.y + K_33[1, 2] - xyT_2N[1]
+        self.r = r.reshape(-1)
+        self.cost = float(self.r @ self.r) if self.in_front else np.inf
 
-def _jacobian(pts_N3, z, x, y, K_33) -> np.ndarray:
-    """(N, 2, 6) d(u, v) / d(omega, v)."""
-    fx, s, fy = K_33[0, 0], K_33[0, 1], K_33[1, 1]
-    inv_z = 1.0 / z
-    # d(u, v) / d(X, Y, Z): (N, 2, 3)
-    dp = np.zeros((len(z), 2, 3))
-    dp[:, 0, 0] = fx * inv_z
-    dp[:, 0, 1] = s * inv_z
-    dp[:, 0, 2] = -(fx * x + s * y) * inv_z
-    dp[:, 1, 1] = fy * inv_z
-    dp[:, 1, 2] = -fy * y * inv_z
-    X, Y, Z = (pts_N3[:, k : k + 1] for k in range(3))
-    J = np.empty((len(z), 2, 6))
-    # d(X_cam)/d(omega) = -[X_cam]x, whose columns are (0, -Z, Y), (Z, 0, -X), (-Y, X, 0)
-    J[:, :, 0] = -dp[:, :, 1] * Z + dp[:, :, 2] * Y
-    J[:, :, 1] = dp[:, :, 0] * Z - dp[:, :, 2] * X
-    J[:, :, 2] = -dp[:, :, 0] * Y + dp[:, :, 1] * X
-    J[:, :, 3:] = dp
-    return J
+    def jacobian_T(self) -> np.ndarray:
+        """(6, 2N): rows d/d(omega_x, omega_y, omega_z, v_x, v_y, v_z); columns u then v."""
+        fx, s, fy = self.K[0, 0], self.K[0, 1], self.K[1, 1]
+        X, Y, Z, iz = self.X, self.Y, self.Z, self.inv_z
+        N = len(Z)
+        JT = np.empty((6, 2, N))
+        # d(u, v)/d(X, Y, Z) = [[a, b, c], [0, e, f]]
+        a, b, c = fx * iz, s * iz, -(fx * self.x + s * self.y) * iz
+        e, f = fy * iz, -fy * self.y * iz
+        # d(X_cam)/d(omega) columns: (0, -Z, Y), (Z, 0, -X), (-Y, X, 0)
+        JT[0, 0] = -b * Z + c * Y
+        JT[1, 0] = a * Z - c * X
+        JT[2, 0] = -a * Y + b * X
+        JT[0, 1] = -e * Z + f * Y
+        JT[1, 1] = -f * X
+        JT[2, 1] = e * X
+        JT[3, 0], JT[4, 0], JT[5, 0] = a, b, c
+        JT[3, 1], JT[4, 1], JT[5, 1] = 0.0, e, f
+        return JT.reshape(6, 2 * N)
 
 
 def refine_cam_from_world(
@@ -63,35 +71,38 @@ def refine_cam_from_world(
 ) -> np.ndarray | None:
     """Minimise the squared pixel reprojection error over the given points.
 
-    Returns the refined (4, 4) cam_from_world, or None when a point would leave the
-    front of the camera or the normal equations are singular (a degenerate set).
+    Returns the refined (4, 4) cam_from_world, or None when a point starts behind
+    the camera or the normal equations are singular (a degenerate set).
     """
+    xyT, xyzT = np.ascontiguousarray(xy_N2.T), np.ascontiguousarray(xyz_N3.T)
     R, t = cam_from_world_44[:3, :3].copy(), cam_from_world_44[:3, 3].copy()
-    pts, z, x, y, r = _residuals(R, t, xy_N2, xyz_N3, K_33)
-    if np.any(z <= 0):
+    cur = _Problem(R, t, xyT, xyzT, K_33)
+    if not cur.in_front:
         return None
-    cost = float(np.sum(r * r))
     damping = 1e-6
     for _ in range(iterations):
-        J = _jacobian(pts, z, x, y, K_33).reshape(-1, 6)
-        H = J.T @ J
-        g = J.T @ r.reshape(-1)
-        if not np.all(np.isfinite(H)) or np.linalg.cond(H) > 1e14:
+        JT = cur.jacobian_T()
+        H = JT @ JT.T
+        g = JT @ cur.r
+        if not np.all(np.isfinite(H)):
             return None
         while True:
-            step = np.linalg.solve(H + damping * np.diag(np.diag(H)), -g)
+            try:
+                step = np.linalg.solve(H + damping * np.diag(np.diag(H)), -g)
+            except np.linalg.LinAlgError:
+                return None  # singular: a degenerate set
+            if not np.all(np.isfinite(step)):
+                return None
             dR = _so3_exp(step[:3])
             R_new, t_new = dR @ R, dR @ t + step[3:]
-            new = _residuals(R_new, t_new, xy_N2, xyz_N3, K_33)
-            new_cost = float(np.sum(new[4] ** 2)) if np.all(new[1] > 0) else np.inf
-            if new_cost <= cost or damping > 1e6:
+            new = _Problem(R_new, t_new, xyT, xyzT, K_33)
+            if new.cost <= cur.cost or damping > 1e6:
                 break
             damping *= 10.0
-        if new_cost > cost:
+        if new.cost > cur.cost:
             break
-        converged = cost - new_cost <= 1e-12 * (1.0 + cost) or np.abs(step).max() < 1e-12
-        R, t, cost = R_new, t_new, new_cost
-        pts, z, x, y, r = new
+        converged = cur.cost - new.cost <= 1e-10 * cur.cost or np.abs(step).max() < 1e-12
+        R, t, cur = R_new, t_new, new
         damping = max(damping / 10.0, 1e-9)
         if converged:
             break
