@@ -102,6 +102,15 @@ def render_frame(
     pixel centres are at integer coordinates. Every pixel sees a surface (the
     room is closed), so the depth is positive everywhere.
     """
+    K_33 = np.asarray(K_33, dtype=np.float64)
+    if K_33.shape != (3, 3) or not np.array_equal(K_33[2], [0.0, 0.0, 1.0]):
+        raise ValueError(f"K must be 3x3 with last row (0, 0, 1), got {K_33.tolist()}")
+    if K_33[0, 0] <= 0 or K_33[1, 1] <= 0 or K_33[1, 0] != 0:
+        raise ValueError(
+            f"K must be upper triangular with positive focal lengths, got {K_33.tolist()}"
+        )
+    if width < 1 or height < 1:
+        raise ValueError(f"image size must be positive, got {width} x {height}")
     d_cam = camera_rays(K_33, width, height)
     depth, sid, d_world = cast(scene.layout, world_from_cam_44, K_33, d_cam)
     surfaces = scene.layout.surfaces
