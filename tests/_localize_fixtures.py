@@ -33,7 +33,7 @@ class TruthImage:
     height: int
 
 
-def _key(image_HW3_uint8: np.ndarray) -> bytes:
+def image_key(image_HW3_uint8: np.ndarray) -> bytes:
     return hashlib.sha1(np.ascontiguousarray(image_HW3_uint8).tobytes()).digest()
 
 
@@ -48,7 +48,7 @@ class LookupNet(torch.nn.Module):
         out = []
         for img in image_B3HW:
             u8 = (img.permute(1, 2, 0) * 255.0).round().to(torch.uint8).numpy()
-            out.append(torch.from_numpy(self.table[_key(u8)]).float())
+            out.append(torch.from_numpy(self.table[image_key(u8)]).float())
         return torch.stack(out)
 
 
@@ -106,7 +106,7 @@ def stand_in_model(
         coords = exact_coordinates(img, net_in.shape[1], net_in.shape[0], rng, outliers)
         if i in nan_images:
             coords[:] = np.nan
-        table[_key(net_in)] = coords
+        table[image_key(net_in)] = coords
     return InferenceModel(
         net=LookupNet(table),
         arch="stand-in",
