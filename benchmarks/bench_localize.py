@@ -89,7 +89,7 @@ def main() -> None:
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     device = torch.device(args.device)
-    console = Console()
+    console = Console(width=130)
     console.print(
         f"640x480, batch 1, device {device}, torch threads {torch.get_num_threads()}, "
         f"load {os.getloadavg()[0]:.1f}; solver on 80x60 = 4800 cells, "

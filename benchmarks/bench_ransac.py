@@ -65,7 +65,7 @@ def main() -> None:
     parser.add_argument("--noise", type=float, default=0.5, help="pixel noise (std)")
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args()
-    console = Console()
+    console = Console(width=130)
     console.print(
         f"4800 correspondences, 256 hypotheses, 10 px, noise {args.noise} px, "
         f"{args.trials} problems per row; OPENBLAS_NUM_THREADS="

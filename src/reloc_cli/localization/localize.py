@@ -163,11 +163,11 @@ def _check_config(config: LocalizeConfig) -> None:
         raise ConfigError(f"unknown solver {config.solver!r}; choose one of {', '.join(SOLVERS)}")
     if config.batch_size < 1:
         raise ConfigError(f"--batch-size must be at least 1, got {config.batch_size}")
+    if Path(config.out).is_dir():
+        raise ConfigError(f"--out {config.out} is a folder; give a pose file name")
     for path in (Path(config.out), side_file_path(config.out)):
         if path.exists() and not config.overwrite:
             raise ConfigError(f"{path} exists; pass --overwrite to replace it")
-    if Path(config.out).is_dir():
-        raise ConfigError(f"--out {config.out} is a folder; give a pose file name")
 
 
 def _batches(queries: list[QueryImage], image_height: int, batch_size: int) -> Iterator[list[int]]:
