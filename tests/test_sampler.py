@@ -244,3 +244,16 @@ def test_unreadable_image_names_the_file(box: BoxScene, tmp_path: Path) -> None:
             torch.device("cpu"),
             torch.Generator(),
         )
+
+
+def test_frames_of_another_aspect_are_a_config_error(box: BoxScene) -> None:
+    frames = list(box.scene.frames)
+    f = int(box.scene.split_indices("train")[1])
+    frames[f] = dataclasses.replace(frames[f], width=60, height=60)
+    with pytest.raises(ConfigError, match="aspect"):
+        FrameSampler(
+            dataclasses.replace(box.scene, frames=frames),
+            SamplerOptions(image_height=48),
+            torch.device("cpu"),
+            torch.Generator(),
+        )

@@ -80,8 +80,16 @@ def build_box_scene(
     test_frames: int = 3,
     keypoint_step: int = 6,
     seed: int = 0,
+    spread: float = 0.4,
+    facing: float | None = None,
 ) -> BoxScene:
-    """Render the room into ``folder`` and write ``folder/scene.h5`` (needs scene.io)."""
+    """Render the room into ``folder`` and write ``folder/scene.h5``.
+
+    Cameras lie within ``spread`` metres of the room centre (half that vertically).
+    Each sequence turns 0.12 rad per frame from a random heading, or, with
+    ``facing`` (a yaw in radians), every camera looks about that way (yaw within
+    0.3 rad), so that all views share one wall seen from many places.
+    """
     from reloc_cli.scene.io import save_scene
 
     rng = np.random.default_rng(seed)
@@ -95,8 +103,9 @@ def build_box_scene(
     for split, seq, count in plan:
         base_yaw = rng.uniform(-np.pi, np.pi)
         for i in range(count):
-            centre = rng.uniform(-0.4, 0.4, 3) * np.array([1, 0.5, 1])
-            world_from_cam = look_at(centre, base_yaw + 0.12 * i, rng.uniform(-0.15, 0.15))
+            centre = rng.uniform(-spread, spread, 3) * np.array([1, 0.5, 1])
+            yaw = base_yaw + 0.12 * i if facing is None else facing + rng.uniform(-0.3, 0.3)
+            world_from_cam = look_at(centre, yaw, rng.uniform(-0.15, 0.15))
             path = folder / f"{seq}-{i:03d}.png"
             cv2.imwrite(
                 str(path), cv2.cvtColor(render(K, world_from_cam, width, height), cv2.COLOR_RGB2BGR)

@@ -176,7 +176,10 @@ def register(app: typer.Typer) -> None:
         try:
             result = train(config, progress=not quiet)
         except KeyboardInterrupt:
-            err_console.print("[yellow]interrupted before training started; nothing was saved[/]")
+            err_console.print(
+                f"[yellow]interrupted[/]; {out}/checkpoint.pt, if there is one, is the last saved state",
+                highlight=False,
+            )
             raise typer.Exit(code=INTERRUPTED_EXIT) from None
         console.print(summary_table(result))
         if result.interrupted:

@@ -138,10 +138,12 @@ class FrameSampler:
     def _load_images(self, scene: SceneData, on_frame_loaded: Callable[[], None] | None) -> None:
         W, H = self.width, self.height
         images = torch.empty((len(self.train_index), 3, H, W), dtype=torch.uint8)
-        aspect = W / H
+        first = scene.frames[int(self.train_index[0])]
+        aspect = first.width / first.height
         for i, f in enumerate(self.train_index):
             frame = scene.frames[int(f)]
-            if abs(frame.width / frame.height - aspect) > _ASPECT_TOLERANCE * aspect + 8 / H:
+            # every frame is resized to W x H: another aspect would distort it
+            if abs(frame.width / frame.height - aspect) > _ASPECT_TOLERANCE * aspect:
                 raise ConfigError(
                     f"training frame {frame.name} is {frame.width}x{frame.height}, another "
                     f"aspect than the first frame's; one scene needs one aspect"
