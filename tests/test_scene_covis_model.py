@@ -55,16 +55,16 @@ def test_colmap_model_tracks(sample_data, tmp_path):
     scene = load_scene(summary.out)
     assert scene.provenance["model_kind"] == "colmap"
 
-    # Expected, straight from pycolmap: per training image, the points2D whose point is
-    # also seen by another training image.
+    # Expected, straight from pycolmap: per training image, the points whose point is
+    # also seen by another training image (points at one float32 position are one point).
     rec = pycolmap.Reconstruction(find_model(dataset))
     train_names = {Path(fr.image_path).name for fr in scene.frames if fr.split == "train"}
     image_of = {i: im.name for i, im in rec.images.items()}
-    expected = 0
+    seen_by: dict[tuple, set[str]] = {}
     for point in rec.points3D.values():
-        seen = {image_of[e.image_id] for e in point.track.elements} & train_names
-        if len(seen) >= 2:
-            expected += len(seen)
+        key = tuple(np.asarray(point.xyz, np.float32).tolist())
+        seen_by.setdefault(key, set()).update(image_of[e.image_id] for e in point.track.elements)
+    expected = sum(len(s & train_names) for s in seen_by.values() if len(s & train_names) >= 2)
     assert expected > 100
     assert summary.keypoints == expected
     # The model's own poses are the frames' poses: observations agree to COLMAP's error.

@@ -30,6 +30,15 @@ ProgressFn = Callable[[str, int, int], None]
 COLMAP_PIXEL_OFFSET = 0.5
 """COLMAP pixel coordinate minus ours."""
 
+UPSAMPLE_BELOW_PIXELS = 640 * 480
+"""With first_octave=None, SIFT upsamples images with fewer pixels than this.
+
+Measured on synthetic 640x480 frames: first octave 0 gives ~2300 keypoints and
+~1400 with correspondences per frame at 0.4 CPU-s per frame for all of prepare;
+-1 gives 1.5x the keypoints at 1.3 CPU-s. At 320x240, octave 0 leaves only ~500
+keypoints per frame.
+"""
+
 EXTRACT_CHUNK = 16
 """Images per extract_features call: enough to amortise its ~0.2 s start-up, small enough for a live bar."""
 
@@ -42,6 +51,9 @@ class ColmapOptions:
         ``exhaustive_max_frames`` training frames, else sequential + spatial).
     num_threads: CPU threads for SIFT, matching and triangulation.
     max_num_features: SIFT keypoints kept per image.
+    first_octave: SIFT's first octave: -1 also detects on the image upsampled 2x
+        (COLMAP's default: about 1.5x the features for 3x the time), 0 does not;
+        None: -1 for images under 640x480 pixels, 0 from there on.
     sequential_overlap: each image is matched to this many next images in name
         order (plus COLMAP's quadratic overlap: i + 2^k).
     spatial_neighbours / spatial_max_distance_m: spatial matching pairs each image
@@ -51,8 +63,9 @@ class ColmapOptions:
 
     matcher: str = "auto"
     num_threads: int = 2
-    max_num_features: int = 8192
-    sequential_overlap: int = 10
+    max_num_features: int = 4096
+    first_octave: int | None = None
+    sequential_overlap: int = 5
     spatial_neighbours: int = 20
     spatial_max_distance_m: float = 100.0
     exhaustive_max_frames: int = 30
@@ -141,6 +154,12 @@ def ensure_cameras(db_path: Path, cameras: Sequence[NativeCamera]) -> dict[tuple
         db.close()
 
 
+def first_octave(options: ColmapOptions, pixels: int) -> int:
+    if options.first_octave is not None:
+        return options.first_octave
+    return -1 if pixels < UPSAMPLE_BELOW_PIXELS else 0
+
+
 def extract(
     db_path: Path,
     root: Path,
@@ -159,7 +178,9 @@ def extract(
     for frame, native in zip(frames, natives, strict=True):
         groups.setdefault(cameras[native.key], []).append(colmap_name(frame, root))
     done, total = 0, len(frames)
+    size_of = {cameras[n.key]: n.width * n.height for n in natives}
     for camera_id, names in groups.items():
+        extraction.sift.first_octave = first_octave(options, size_of[camera_id])
         reader = pycolmap.ImageReaderOptions()
         reader.camera_model = "PINHOLE"
         reader.existing_camera_id = camera_id

@@ -150,6 +150,7 @@ def _run(
                 for f in train_frames
             ],
             "max_num_features": options.max_num_features,
+            "first_octave": options.first_octave,
         }
     )
     if fingerprints.is_done("extract", h_extract) and db_path.is_file():
