@@ -3,6 +3,7 @@ ground truth, neighbours against the rule, the summary against the file, caching
 
 from __future__ import annotations
 
+import json
 import shutil
 from pathlib import Path
 
@@ -12,8 +13,9 @@ import pytest
 
 from reloc_cli.data.images import load_depth_m
 from reloc_cli.geometry import invert_rigid, project, transform_points, unproject
+from reloc_cli.scene import colmap_steps
 from reloc_cli.scene.colmap_steps import ColmapOptions
-from reloc_cli.scene.covis_colmap import TOO_FEW_VIEWS
+from reloc_cli.scene.covis_colmap import DATABASE, FINGERPRINT, TOO_FEW_VIEWS
 from reloc_cli.scene.io import load_scene
 from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
 from reloc_cli.synth import SynthConfig, render_dataset
@@ -119,6 +121,7 @@ def test_summary_counts_match_the_file(prepared):
 
 def test_rerun_reuses_the_workdir(prepared):
     config, first, scene = prepared
+    workdir = config.resolved_workdir
     again = prepare_scene(config, progress=False)
     assert set(again.reused) == {"extract", "match", "triangulate"}
     assert again.keypoints == first.keypoints
@@ -133,6 +136,14 @@ def test_rerun_reuses_the_workdir(prepared):
     changed = prepare_scene(other, progress=False)
     assert changed.reused == ("extract",)
     assert 0 < changed.counts["matched_pairs"] < first.counts["matched_pairs"]
+    # An interrupted stage (fingerprint written, not marked done) resumes: COLMAP skips
+    # the pairs it already has, and the result is the same.
+    state = json.loads((workdir / FINGERPRINT).read_text())
+    state["match"]["done"] = False
+    (workdir / FINGERPRINT).write_text(json.dumps(state))
+    resumed = prepare_scene(other, progress=False)
+    assert resumed.reused == ("extract", "triangulate")
+    assert resumed.keypoints == changed.keypoints
     # --overwrite rebuilds everything.
     rebuilt = prepare_scene(PrepareConfig(**{**config.__dict__, "overwrite": True}), progress=False)
     assert rebuilt.reused == () and rebuilt.keypoints == first.keypoints
@@ -158,3 +169,33 @@ def test_frame_without_features_keeps_empty_covis(synth_root, tmp_path):
     assert scene.covis.frame(f).num_keypoints == 0
     assert not np.any(scene.covis.obs_frame_M == f)
     assert summary.keypoints > 0  # the other frames still have co-visibility
+
+
+def test_spatial_pairs_come_from_the_known_camera_centres(prepared):
+    """Spatial matching reads the pose priors prepare writes: each image is paired with
+    its nearest camera centres."""
+    import pycolmap
+
+    config, _, scene = prepared
+    db_path = config.resolved_workdir / DATABASE
+    db = pycolmap.Database.open(db_path)
+    try:
+        names = {int(im.image_id): im.name for im in db.read_all_images()}
+    finally:
+        db.close()
+    by_name = {
+        colmap_steps.colmap_name(
+            fr, colmap_steps.image_root([fr for fr in scene.frames if fr.split == "train"])
+        ): fr
+        for fr in scene.frames
+        if fr.split == "train"
+    }
+    colmap_steps.write_pose_priors(db_path, {i: by_name[n] for i, n in names.items()})
+    k = 2
+    pairs = colmap_steps.image_pairs(db_path, ["spatial"], ColmapOptions(spatial_neighbours=k))
+    centre = {i: by_name[n].world_from_cam[:3, 3] for i, n in names.items()}
+    for i in names:
+        dist = {j: np.linalg.norm(centre[i] - centre[j]) for j in names if j != i}
+        nearest = sorted(dist, key=dist.get)[:k]
+        partners = {b if a == i else a for a, b in pairs if i in (a, b)}
+        assert set(nearest) <= partners

@@ -6,6 +6,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from reloc_cli.data.frame import Frame
 from reloc_cli.geometry import invert_rigid, project, rigid
@@ -109,3 +110,36 @@ def test_point_behind_a_camera_is_dropped():
     )
     _, stats = covis_from_tracks(frames, tracks)
     assert stats.points_kept == 1 and stats.keypoints == 2
+
+
+@pytest.mark.parametrize("cap", [None, 1, 3, 8, 9, 50])
+def test_observation_cap_spreads_along_the_track(cap):
+    frames = [
+        Frame(
+            f"f{i}",
+            Path(f"/x/f{i}.png"),
+            rigid(np.eye(3), [0.1 * i, 0.0, 0.0]),
+            K,
+            320,
+            240,
+            "train",
+            "s",
+            i,
+        )
+        for i in range(10)
+    ]
+    point = np.array([0.45, 0.0, 4.0])
+    xy = np.array([_obs(frames, f, point) for f in range(10)])
+    tracks = Tracks(point[None], np.array([0, 10]), np.arange(10), xy)
+    table, stats = covis_from_tracks(frames, tracks, max_observations=cap)
+    expected_n = 9 if cap is None else min(9, cap)
+    assert stats.observations == 10 * expected_n
+    for f in range(10):
+        c = table.frame(f)
+        obs = c.obs_frame_M.tolist()
+        others = [g for g in range(10) if g != f]
+        assert len(obs) == expected_n and len(set(obs)) == expected_n and f not in obs
+        assert obs == sorted(obs) and obs[0] == others[0]  # frame order, starting at the first
+        if expected_n > 1:  # spread: the picks reach into the last part of the track
+            assert obs[-1] >= others[int(0.75 * (len(others) - 1))]
+        np.testing.assert_allclose(c.obs_xy_M2, xy[obs], atol=1e-3)

@@ -11,6 +11,7 @@ from rich.table import Table
 
 from reloc_cli.cli.common import console, err_console, handle_errors
 from reloc_cli.cli.options import DatasetFormatOption, OverwriteOption, QuietOption
+from reloc_cli.scene.tracks import DEFAULT_MAX_OBSERVATIONS
 
 HELP = """Read a dataset and write everything training and evaluation need into one
 HDF5 scene file: the frames (paths, K, poses, splits), neighbour lists for the
@@ -125,6 +126,13 @@ def register(app: typer.Typer) -> None:
                 "--max-train-frames", help="Keep only the first N training frames (quick runs)."
             ),
         ] = None,
+        max_observations: Annotated[
+            int,
+            typer.Option(
+                "--max-observations",
+                help="Observations kept per keypoint, spread evenly along its track (bounds the file).",
+            ),
+        ] = DEFAULT_MAX_OBSERVATIONS,
         threads: Annotated[int, typer.Option("--threads", help="CPU threads for COLMAP.")] = 2,
         overwrite: OverwriteOption = False,
         quiet: QuietOption = False,
@@ -145,6 +153,7 @@ def register(app: typer.Typer) -> None:
             reader=ReaderOptions(focal=focal, target_height=target_height),
             colmap=ColmapOptions(matcher=matcher, num_threads=threads),
             max_train_frames=max_train_frames,
+            max_observations=max_observations,
         )
         summary = prepare_scene(config, progress=not quiet, console=err_console)
         _render(summary)

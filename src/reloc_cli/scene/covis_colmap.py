@@ -192,7 +192,7 @@ def _run(
         {
             "extract": h_extract,
             "kinds": kinds,
-            "options": asdict(options),
+            "options": {k: v for k, v in asdict(options).items() if k != "num_threads"},
             "positions": positions if "spatial" in kinds else None,
         }
     )

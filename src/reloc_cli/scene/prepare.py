@@ -34,6 +34,7 @@ from reloc_cli.scene.data import CovisibilityTable, SceneData
 from reloc_cli.scene.io import save_scene
 from reloc_cli.scene.neighbours import build_neighbours
 from reloc_cli.scene.tracks import (
+    DEFAULT_MAX_OBSERVATIONS,
     DEFAULT_MAX_REPROJ_ERROR_PX,
     Tracks,
     TrackStats,
@@ -60,6 +61,8 @@ class PrepareConfig:
         order); None keeps all. For quick runs and tests.
     max_reproj_error_px: observations further than this from the projection of their
         point with the frame's pose are dropped.
+    max_observations: observations kept per keypoint, spread evenly along its track
+        (None: all). Bounds the file for long video tracks.
     """
 
     dataset: Path
@@ -74,6 +77,7 @@ class PrepareConfig:
     colmap: ColmapOptions = field(default_factory=ColmapOptions)
     max_train_frames: int | None = None
     max_reproj_error_px: float = DEFAULT_MAX_REPROJ_ERROR_PX
+    max_observations: int | None = DEFAULT_MAX_OBSERVATIONS
 
     def __post_init__(self) -> None:
         if self.format not in FORMATS:
@@ -92,6 +96,8 @@ class PrepareConfig:
             raise ConfigError(f"--neighbours must be >= 0, got {self.neighbours}")
         if self.max_train_frames is not None and self.max_train_frames < 1:
             raise ConfigError(f"max_train_frames must be >= 1, got {self.max_train_frames}")
+        if self.max_observations is not None and self.max_observations < 1:
+            raise ConfigError(f"--max-observations must be >= 1, got {self.max_observations}")
         if not self.max_reproj_error_px > 0:
             raise ConfigError(f"max_reproj_error_px must be > 0, got {self.max_reproj_error_px}")
         if self.colmap.num_threads < 1:
@@ -250,7 +256,9 @@ def prepare_scene(
             offsets, index = build_neighbours(frames, config.neighbours)
         tracks = _tracks(config, frames, stages, messages, extra)
         with stages.stage("covis"):
-            table, stats = covis_from_tracks(frames, tracks, config.max_reproj_error_px)
+            table, stats = covis_from_tracks(
+                frames, tracks, config.max_reproj_error_px, config.max_observations
+            )
         _check_dropped(stats, config.max_reproj_error_px, messages)
         num_train = sum(f.split == "train" for f in frames)
         counts = {

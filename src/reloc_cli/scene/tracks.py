@@ -26,6 +26,15 @@ here catches observations a model's poses (or a pixel convention) disagree with.
 """
 
 
+DEFAULT_MAX_OBSERVATIONS = 32
+"""Observations kept per keypoint, spread evenly along its track (None: all).
+
+The multi-view loss uses one randomly chosen other view per keypoint and step
+(paper, Sec. 4); long video tracks (7-Scenes: a point seen in hundreds of frames)
+would otherwise make the file grow with the square of the track length.
+"""
+
+
 @dataclass(frozen=True)
 class Tracks:
     """Flat tracks: point p is observed at rows offsets[p]:offsets[p + 1].
@@ -114,16 +123,39 @@ def _clean_elements(
     return point_T, frame_T, xy_T2, dropped, duplicates
 
 
+def _observation_rows(
+    kp: np.ndarray, track_start_E: np.ndarray, track_len_E: np.ndarray, cap: int | None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Element rows observed by each keypoint (its track minus itself), and offsets.
+
+    kp: (K,) element index of each keypoint. A keypoint with n > cap others keeps
+    the ones at positions floor(j n / cap), j < cap. Memory is O(output) (never the
+    sum of squared track lengths).
+    """
+    start_K, own_K = track_start_E[kp], kp - track_start_E[kp]
+    n_K = track_len_E[kp] - 1
+    m_K = n_K if cap is None else np.minimum(n_K, cap)
+    obs_offsets = np.zeros(len(kp) + 1, np.int64)
+    obs_offsets[1:] = np.cumsum(m_K)
+    j_M = np.arange(int(obs_offsets[-1])) - np.repeat(obs_offsets[:-1], m_K)
+    n_M, m_M = np.repeat(n_K, m_K), np.repeat(m_K, m_K)
+    pick_M = (j_M * n_M) // np.maximum(m_M, 1)  # = j_M when nothing is capped
+    pos_M = pick_M + (pick_M >= np.repeat(own_K, m_K))  # skip the keypoint itself
+    return np.repeat(start_K, m_K) + pos_M, obs_offsets
+
+
 def covis_from_tracks(
     frames: list[Frame],
     tracks: Tracks,
     max_reproj_error_px: float | None = DEFAULT_MAX_REPROJ_ERROR_PX,
+    max_observations: int | None = DEFAULT_MAX_OBSERVATIONS,
 ) -> tuple[CovisibilityTable, TrackStats]:
     """Build the per-frame co-visibility table from tracks.
 
     Only training frames take part. For training frame f, each point it observes
     that at least one OTHER training frame also observes becomes a keypoint of f
-    (at f's observation of it), with every other frame's observation listed.
+    (at f's observation of it), with the other frames' observations listed in
+    frame order: all of them, or ``max_observations`` spread evenly along the track.
     """
     train_mask_F = np.array([fr.split == "train" for fr in frames], bool)
     point_E, frame_E, xy_E2, dropped, duplicates = _clean_elements(
@@ -149,17 +181,7 @@ def covis_from_tracks(
     np.add.at(kp_offsets, kp_frame + 1, 1)
     kp_offsets = np.cumsum(kp_offsets)
 
-    # Observations of keypoint k: every element of its track except itself.
-    n_obs = track_len_E[kp] - 1
-    obs_offsets = np.zeros(len(kp) + 1, np.int64)
-    obs_offsets[1:] = np.cumsum(n_obs)
-    total_rows = int(track_len_E[kp].sum())
-    local = np.arange(total_rows) - np.repeat(
-        np.cumsum(track_len_E[kp]) - track_len_E[kp], track_len_E[kp]
-    )
-    rows = np.repeat(track_start_E[kp], track_len_E[kp]) + local
-    own = rows == np.repeat(kp, track_len_E[kp])
-    rows = rows[~own]
+    rows, obs_offsets = _observation_rows(kp, track_start_E, track_len_E, max_observations)
 
     table = CovisibilityTable(
         kp_offsets_F1=kp_offsets,
