@@ -6,8 +6,8 @@ the time per stage, seconds per training frame, and the mean number of keypoints
 with correspondences per training frame (the paper saw about 1000 per 640x480
 image). Target: 0.5 s per frame or less.
 
-    python benchmarks/bench_prepare.py                # 200 training frames (a few minutes)
-    python benchmarks/bench_prepare.py --frames 40    # quick
+    python benchmarks/bench_prepare.py                # 100 training frames (~2 min)
+    python benchmarks/bench_prepare.py --frames 200   # the issue's full run (~4 min)
     python benchmarks/bench_prepare.py --data /tmp/bench-room   # keep the rendering
 """
 
@@ -52,7 +52,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(
         description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    parser.add_argument("--frames", type=int, default=200, help="training frames (two sequences)")
+    parser.add_argument("--frames", type=int, default=100, help="training frames (two sequences)")
     parser.add_argument("--width", type=int, default=640)
     parser.add_argument("--height", type=int, default=480)
     parser.add_argument("--matcher", default="sequential")
