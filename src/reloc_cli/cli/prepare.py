@@ -10,22 +10,24 @@ from rich.markup import escape
 from rich.table import Table
 
 from reloc_cli.cli.common import console, err_console, handle_errors
-from reloc_cli.cli.options import DatasetFormatOption, OverwriteOption, QuietOption
+from reloc_cli.cli.options import DatasetFormatOption, QuietOption
 from reloc_cli.scene.tracks import DEFAULT_MAX_OBSERVATIONS
 
-HELP = """Read a dataset and write everything training and evaluation need into one
-HDF5 scene file: the frames (paths, K, poses, splits), neighbour lists for the
-photometric loss (training frames of the same sequence within --neighbours frame
-numbers), and co-visibility for the multi-view loss: for each training image, its
-keypoints whose 3D point other training images see, and where they see it.
-
-Co-visibility comes from COLMAP (SIFT, matching, triangulation with the known
-poses held fixed; cached in --workdir and reused when nothing changed), from an
-existing model in the dataset (--covis model: a COLMAP model or Cambridge's
-reconstruction.nvm), or is left empty (--covis none).
-
-Example: reloc prepare data/chess --out chess.h5 --matcher sequential --neighbours 10
-"""
+HELP = "\n\n".join(
+    [
+        "Read a dataset and write everything training and evaluation need into one HDF5 "
+        "scene file: the frames (paths, K, poses, splits), neighbour lists for the "
+        "photometric loss (training frames of the same sequence within --neighbours frame "
+        "numbers), and co-visibility for the multi-view loss: for each training image, its "
+        "keypoints whose 3D point other training images see, and where they see it.",
+        "Co-visibility comes from COLMAP (SIFT, matching, triangulation with the known poses "
+        "held fixed; cached in --workdir and reused when nothing changed), from an existing "
+        "model in the dataset (--covis model: a COLMAP model or Cambridge's "
+        "reconstruction.nvm), or is left empty (--covis none).",
+        "Example: reloc prepare data/chess --out chess.h5 --matcher sequential --neighbours 10",
+        "Example: reloc prepare data/KingsCollege --out kings.h5 --covis model --target-height 480",
+    ]
+)
 
 
 def _render(summary) -> None:
@@ -64,6 +66,7 @@ def register(app: typer.Typer) -> None:
             Path,
             typer.Argument(
                 help="Dataset folder (7-Scenes, Cambridge, COLMAP or DSAC* layout).",
+                metavar="DATASET",
                 show_default=False,
             ),
         ],
@@ -134,7 +137,13 @@ def register(app: typer.Typer) -> None:
             ),
         ] = DEFAULT_MAX_OBSERVATIONS,
         threads: Annotated[int, typer.Option("--threads", help="CPU threads for COLMAP.")] = 2,
-        overwrite: OverwriteOption = False,
+        overwrite: Annotated[
+            bool,
+            typer.Option(
+                "--overwrite",
+                help="Discard the COLMAP work folder and rebuild it (the scene file is always replaced).",
+            ),
+        ] = False,
         quiet: QuietOption = False,
     ) -> None:
         from reloc_cli.data.read import ReaderOptions
