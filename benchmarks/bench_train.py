@@ -9,6 +9,7 @@ under 15%.
 
 Usage: python benchmarks/bench_train.py [--steps 3] [--loss ang+multi]
        [--archs dsacpp,dsacstar,half,tiny] [--sizes 640x480,320x240] [--threads 2]
+       [--batch-size 1] [--crop-size 160x120 --crops-per-frame 1]
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import argparse
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -68,7 +70,9 @@ def random_scene(
     return save_scene(folder / "scene.h5", scene)
 
 
-def bench(arch: str, width: int, height: int, loss: str, steps: int, threads: int | None) -> dict:
+def bench(
+    arch: str, width: int, height: int, loss: str, steps: int, threads: int | None, **options: Any
+) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         scene_path = random_scene(Path(tmp), width, height)
         config = TrainConfig(
@@ -80,6 +84,7 @@ def bench(arch: str, width: int, height: int, loss: str, steps: int, threads: in
             iterations=steps + 2,
             device="cpu",
             threads=threads,
+            **options,
         )
         previous = torch.get_num_threads()
         if threads is not None:
@@ -111,9 +116,20 @@ def main() -> None:
     parser.add_argument("--archs", default="dsacpp,dsacstar,half,tiny")
     parser.add_argument("--sizes", default="640x480,320x240")
     parser.add_argument("--threads", type=int, default=None)
+    parser.add_argument("--batch-size", type=int, default=1, help="frames per step")
+    parser.add_argument("--crop-size", default=None, help="WxH crops, e.g. 160x120")
+    parser.add_argument("--crops-per-frame", type=int, default=1)
     args = parser.parse_args()
+    crop = tuple(int(v) for v in args.crop_size.split("x")) if args.crop_size else None
+    options = {
+        "batch_size": args.batch_size,
+        "crop_size": crop,
+        "crops_per_frame": args.crops_per_frame,
+    }
+    threads = args.threads or torch.get_num_threads()
     print(
-        f"loss {args.loss}, batch 1, {args.steps} timed steps, torch threads {args.threads or torch.get_num_threads()}"
+        f"loss {args.loss}, batch {args.batch_size}, crops {args.crop_size or 'none'} x "
+        f"{args.crops_per_frame}, {args.steps} timed steps, torch threads {threads}"
     )
     header = f"{'arch':9} {'size':8} {'it/s':>7} {'s/step':>7} {'outside':>8}  " + " ".join(
         f"{p:>9}" for p in PARTS
@@ -122,7 +138,7 @@ def main() -> None:
     for size in args.sizes.split(","):
         width, height = (int(v) for v in size.split("x"))
         for arch in args.archs.split(","):
-            r = bench(arch, width, height, args.loss, args.steps, args.threads)
+            r = bench(arch, width, height, args.loss, args.steps, args.threads, **options)
             parts = " ".join(f"{1000 * r[p]:8.1f}ms" for p in PARTS)
             print(
                 f"{arch:9} {size:8} {r['it_s']:7.2f} {r['step_s']:7.3f} {100 * r['outside']:7.1f}%  {parts}",
