@@ -70,7 +70,7 @@ class LossHook:
         return self.on_call(self.calls, loss), metrics
 
 
-@pytest.mark.parametrize("spec", LOSS_SPECS)
+@pytest.mark.parametrize("spec", [s for s in LOSS_SPECS if s != "rep"])
 def test_every_loss_lowers_its_loss(box: BoxScene, tmp_path: Path, spec: str) -> None:
     config = tiny(
         box, tmp_path / "run", loss=spec, iterations=120, log_every=20, init_iterations=60
@@ -84,6 +84,18 @@ def test_every_loss_lowers_its_loss(box: BoxScene, tmp_path: Path, spec: str) ->
         assert losses[-1] < 0.9 * losses[0], (stage, losses)
     if spec == "rep+init":
         assert [r["stage"] for r in records] == ["init"] * 3 + ["main"] * 3
+
+
+def test_rep_from_scratch_runs_but_need_not_converge(box: BoxScene, tmp_path: Path) -> None:
+    # The paper's point: Eq. 1 from scratch is unstable (its loss here rises or falls
+    # with the seed), so only a clean run is required; test_training_claim.py checks
+    # that it fails to fit where ang succeeds.
+    result = train(
+        tiny(box, tmp_path / "run", loss="rep", iterations=60, log_every=20), progress=False
+    )
+    records = read_metrics(tmp_path / "run" / "metrics.jsonl")
+    assert result.iteration == 60 and len(records) == 3
+    assert all(r["loss"] is not None and r["loss"] > 0 for r in records)
 
 
 def test_run_folder_contents(box: BoxScene, tmp_path: Path) -> None:
