@@ -10,6 +10,7 @@ import signal
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import torch
 
@@ -250,3 +251,33 @@ def test_config_round_trips_through_json(tmp_path: Path) -> None:
         dataclasses.replace(config, loss="ang+nope")
     with pytest.raises(ConfigError, match="architecture"):
         dataclasses.replace(config, arch="resnet")
+
+
+def test_trains_on_a_rendered_synthetic_dataset(tmp_path: Path) -> None:
+    """The real pipeline's inputs: reloc_cli.synth's 7-Scenes layout read by the reader."""
+    from reloc_cli.data.read import read_dataset
+    from reloc_cli.scene.data import CovisibilityTable, SceneData
+    from reloc_cli.scene.io import save_scene
+    from reloc_cli.scene.neighbours import build_neighbours
+    from reloc_cli.synth import SynthConfig, render_dataset
+
+    synth = SynthConfig(
+        width=64, height=48, frames_per_sequence=16, train_sequences=1, test_sequences=1, objects=2
+    )
+    root = render_dataset(tmp_path / "synth", synth, progress=False)
+    frames = read_dataset(root)
+    offsets, index = build_neighbours(frames, 2)
+    scene = SceneData("synth", root, frames, offsets, index, CovisibilityTable.empty(len(frames)))
+    scene_path = save_scene(tmp_path / "scene.h5", scene)
+    config = TrainConfig(
+        scene_path=scene_path, out_dir=tmp_path / "run", loss="ang+photo", arch="tiny",
+        iterations=200, image_height=48, lr=1e-3, device="cpu", threads=1, log_every=40,
+    )  # fmt: skip
+    result = train(config, progress=False)
+    assert result.num_train_frames == 16 and result.frames_left_out == 0
+    # A loop of views facing every wall is far harder than the box room for a 108K
+    # net in 200 steps (the loss falls by a few percent): check it trained at all.
+    losses = [r["loss"] for r in read_metrics(tmp_path / "run" / "metrics.jsonl")]
+    assert all(np.isfinite(losses)) and min(losses[1:]) < losses[0], losses
+    model = load_inference_model(tmp_path / "run", torch.device("cpu"))
+    assert (model.image_width, model.image_height, model.scene_name) == (64, 48, "synth")
