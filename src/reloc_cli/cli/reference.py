@@ -23,8 +23,10 @@ def _param_line(param: Any) -> str:
     help_text = " ".join((getattr(param, "help", None) or "").split())
     default = param.default
     shown = ""
-    if getattr(param, "show_default", True) and default not in (None, (), False) and not callable(
-        default
+    if (
+        getattr(param, "show_default", True)
+        and default not in (None, (), False)
+        and not callable(default)
     ):
         shown = f" Default: `{default}`."
     return f"- {opts}: {help_text}{shown}".rstrip()
