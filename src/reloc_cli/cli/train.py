@@ -115,6 +115,28 @@ def register(app: typer.Typer) -> None:
             float | None,
             typer.Option("--lambda-photo", help="Weight of the photometric term. (default: 20)"),
         ] = None,
+        warm_iterations: Annotated[
+            int | None,
+            typer.Option(
+                "--warm-iterations",
+                help="Triangulated warm start (not in the paper): first N steps of a +multi loss "
+                "also pull keypoint predictions to their points triangulated by prepare. "
+                "(default: 0, off)",
+            ),
+        ] = None,
+        lambda_tri: Annotated[
+            float | None,
+            typer.Option(
+                "--lambda-tri", help="Warm start weight, pixels per metre. (default: 1000)"
+            ),
+        ] = None,
+        keep_checkpoints: Annotated[
+            bool | None,
+            typer.Option(
+                "--keep-checkpoints",
+                help="Also keep every checkpoint as snapshots/iter-N.pt (accuracy curves).",
+            ),
+        ] = None,
         output_scale: Annotated[
             float | None,
             typer.Option("--output-scale", help="Metres per raw network output unit. (default: 1)"),
@@ -166,6 +188,9 @@ def register(app: typer.Typer) -> None:
             init_depth=init_depth,
             lambda_multi=lambda_multi,
             lambda_photo=lambda_photo,
+            warm_iterations=warm_iterations,
+            lambda_tri=lambda_tri,
+            keep_checkpoints=keep_checkpoints or None,
             output_scale=output_scale,
             device=device,
             seed=seed,

@@ -32,6 +32,9 @@ class MultiViewTargets:
     other_cam_from_world_K44: torch.Tensor
     other_K_K33: torch.Tensor
     other_xy_K2: torch.Tensor
+    point_world_K3: torch.Tensor | None = None
+    """(K, 3) the keypoint's triangulated world point (from `prepare`), used only by the
+    optional triangulated warm start (not a term of the paper)."""
 
 
 @dataclass

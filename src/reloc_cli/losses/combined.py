@@ -21,7 +21,7 @@ from torch import Tensor
 
 from reloc_cli.errors import ConfigError
 from reloc_cli.losses.batch import TrainBatch
-from reloc_cli.losses.multiview import multiview_terms
+from reloc_cli.losses.multiview import multiview_terms, triangulated_term
 from reloc_cli.losses.photometric import photometric_loss
 from reloc_cli.losses.reprojection import (
     OUTPUT_STRIDE,
@@ -54,6 +54,9 @@ class LossOptions:
     """rep+init invalid when the reprojection error exceeds this (DSAC*: 1000 px)."""
     soft_clamp_px: float | None = 100.0
     """rep+init: robust sqrt beyond this error (DSAC*: 100 px); None: plain error."""
+    lambda_tri: float = 1000.0
+    """Stage 'warm' only (not in the paper): weight of the triangulated-point term, pixels
+    per metre of 3D error."""
     photo_alpha: float = 0.85
     """Eq. 6's SSIM weight."""
     angle_eps: float = 1e-6
@@ -69,7 +72,7 @@ class LossOptions:
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigError(f"loss option {name} must be positive, got {getattr(self, name)}")
-        for name in ("lambda_multi", "lambda_photo"):
+        for name in ("lambda_multi", "lambda_photo", "lambda_tri"):
             if not getattr(self, name) >= 0:
                 raise ConfigError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.photo_alpha <= 1.0:
@@ -128,13 +131,14 @@ def compute_loss(
     pred_world_B3hw: Tensor,
     batch: TrainBatch,
     options: LossOptions | None = None,
-    stage: Literal["init", "main"] = "main",
+    stage: Literal["init", "warm", "main"] = "main",
 ) -> tuple[Tensor, dict[str, float]]:
     """The scalar loss of one step and its metrics.
 
     pred_world_B3hw: the network's world coordinates (B, 3, h, w), h x w = H/8 x W/8.
     stage: 'init' trains rep+init towards its constant-depth targets; 'main' is
-        the loss proper. Metrics: loss, single (the base term; 'init' in stage
+        the loss proper; 'warm' is 'main' plus lambda_tri times the triangulated-point
+        term (a warm start for +multi specs, not in the paper). Metrics: loss, single (the base term; 'init' in stage
         init), multi and photo (unweighted, when in the spec), valid_share (z >
         0.1 m and within 10 px), median_reprojection_px.
     """
@@ -153,8 +157,10 @@ def compute_loss(
             raise ValueError(f"loss {spec} has no init stage")
         targets = constant_depth_targets(xy_N2, K_B133, None, options.init_depth)
         total = terms["init"] = init_loss(pred_cam_BN3, targets).mean()
-    elif stage != "main":
-        raise ValueError(f"stage must be 'init' or 'main', got {stage!r}")
+    elif stage not in ("main", "warm"):
+        raise ValueError(f"stage must be 'init', 'warm' or 'main', got {stage!r}")
+    elif stage == "warm" and not spec.multi:
+        raise ValueError(f"the warm stage needs a +multi loss (co-visibility), not {spec}")
     elif spec.base == "rep" and spec.init:
         per_cell, _ = dsac_reprojection_loss(
             pred_cam_BN3, xy_N2, K_B133, options.init_depth, options.min_depth,
@@ -168,10 +174,16 @@ def compute_loss(
             pred_world_B3hw, batch, cam_from_world, options
         )
         total = terms["single"] + options.lambda_multi * terms["multi"]
+        if stage == "warm":
+            multiview = batch.multiview or []  # its presence is checked by _multi_terms
+            terms["tri"] = torch.stack(
+                [triangulated_term(pred_world_B3hw[b], t) for b, t in enumerate(multiview)]
+            ).mean()
+            total = total + options.lambda_tri * terms["tri"]
     else:
         total = terms["single"] = angle_loss(pred_cam_BN3, xy_N2, K_B133, options.angle_eps).mean()
 
-    if stage == "main" and spec.photo:
+    if stage != "init" and spec.photo:
         if batch.photometric is None:
             raise ValueError("a +photo loss needs batch.photometric")
         terms["photo"] = photometric_loss(

@@ -105,6 +105,26 @@ def multiview_terms(
     return single, (own.sum() + other.sum()) / (h * w)
 
 
+def triangulated_term(pred_world_3hw: Tensor, targets: MultiViewTargets | None) -> Tensor:
+    """Warm start (not in the paper): sum of ||y_k - X_k|| over keypoints / (h*w), metres.
+
+    X_k is the keypoint's point triangulated by `prepare` from the training images and
+    their poses. Unlike the angle terms, its gradient does not fade when a prediction
+    has run far along its ray, which is where single-view training sends depth first.
+    """
+    _, h, w = pred_world_3hw.shape
+    zero = pred_world_3hw.new_zeros(())
+    if targets is None or targets.point_world_K3 is None or targets.kp_xy_K2.shape[0] == 0:
+        return zero
+    inside = keypoints_in_image(targets.kp_xy_K2, h, w)
+    if not bool(inside.any()):
+        return zero
+    kp_xy = targets.kp_xy_K2[inside].to(pred_world_3hw.dtype)
+    pred_kp_world_K3 = sample_at_keypoints(pred_world_3hw, kp_xy)
+    points = targets.point_world_K3[inside].to(pred_world_3hw.dtype)
+    return (pred_kp_world_K3 - points).norm(dim=1).sum() / (h * w)
+
+
 def multiview_loss(
     pred_world_3hw: Tensor,
     K_33: Tensor,

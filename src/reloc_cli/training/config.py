@@ -23,7 +23,16 @@ RECIPES = ("paper", "fast")
 # is computed (where and how fast it runs, how often it logs). ``iterations`` may
 # change too: it extends or shortens the run (and rescales the lr schedule).
 RUNTIME_FIELDS = frozenset(
-    {"scene_path", "out_dir", "device", "threads", "log_every", "checkpoint_every", "resume"}
+    {
+        "scene_path",
+        "out_dir",
+        "device",
+        "threads",
+        "log_every",
+        "checkpoint_every",
+        "resume",
+        "keep_checkpoints",
+    }
 )
 RESUMABLE_CHANGES = RUNTIME_FIELDS | {"iterations"}
 
@@ -55,6 +64,10 @@ class TrainConfig:
     init_iterations: for ``rep+init``, iterations of the constant-depth stage;
         None means one third of ``iterations``.
     init_depth, lambda_multi, lambda_photo: loss options (metres, weights).
+    warm_iterations, lambda_tri: triangulated warm start (not in the paper; off by
+        default): for the first ``warm_iterations`` steps of a +multi loss, add
+        lambda_tri (pixels per metre) times the mean 3D distance between the
+        predictions at keypoints and their points triangulated by `prepare`.
     output_scale: metres per raw network output unit (``build_network``); 1 suits
         rooms, larger outdoor scenes may want 10.
     device: ``auto``, ``cpu`` or ``cuda``.
@@ -64,6 +77,8 @@ class TrainConfig:
     checkpoint_every: iterations between checkpoints (one is always written at the end).
     resume: continue from ``out_dir/checkpoint.pt``.
     recipe: the preset the options came from (recorded, not interpreted by train()).
+    keep_checkpoints: also keep a copy of every checkpoint as
+        ``snapshots/iter-NNNNNNN.pt`` (for accuracy-against-time curves).
     """
 
     scene_path: Path
@@ -88,6 +103,8 @@ class TrainConfig:
     init_depth: float = 3.0
     lambda_multi: float = 60.0
     lambda_photo: float = 20.0
+    warm_iterations: int = 0
+    lambda_tri: float = 1000.0
     output_scale: float = 1.0
     device: str = "auto"
     seed: int = 0
@@ -96,6 +113,7 @@ class TrainConfig:
     checkpoint_every: int = 5000
     resume: bool = False
     recipe: str = "paper"
+    keep_checkpoints: bool = False
 
     def __post_init__(self) -> None:
         validate(self)
@@ -173,7 +191,15 @@ def validate(c: TrainConfig) -> None:
     _require(c.max_shift >= 0, f"max_shift must be >= 0, got {c.max_shift}")
     _require(c.init_iterations is None or c.init_iterations >= 0, "--init-iterations must be >= 0")
     _require(c.init_depth > 0, f"--init-depth must be positive, got {c.init_depth}")
-    _require(c.lambda_multi >= 0 and c.lambda_photo >= 0, "loss weights must be >= 0")
+    _require(
+        c.lambda_multi >= 0 and c.lambda_photo >= 0 and c.lambda_tri >= 0,
+        "loss weights must be >= 0",
+    )
+    _require(c.warm_iterations >= 0, "--warm-iterations must be >= 0")
+    _require(
+        c.warm_iterations == 0 or parse_loss_spec(c.loss).multi,
+        "--warm-iterations needs a +multi loss (the triangulated points come with co-visibility)",
+    )
     _require(c.output_scale > 0, f"--output-scale must be positive, got {c.output_scale}")
     _require(c.threads is None or c.threads >= 1, f"--threads must be at least 1, got {c.threads}")
     _require(c.log_every >= 1, "--log-every must be at least 1")

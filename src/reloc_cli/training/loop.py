@@ -22,6 +22,7 @@ else ``main``), backward, Adam step at the schedule's lr (``schedule``).
 from __future__ import annotations
 
 import contextlib
+import shutil
 import signal
 import threading
 import time
@@ -33,6 +34,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from reloc_cli.atomic import atomic_path
 from reloc_cli.devices import resolve_device
 from reloc_cli.errors import CheckpointError, ConfigError, TrainingDiverged
 from reloc_cli.losses.combined import LossOptions, compute_loss
@@ -51,6 +53,8 @@ from reloc_cli.training.metrics_log import (
 from reloc_cli.training.progress import TrainProgress
 from reloc_cli.training.sampler import FrameSampler, SamplerOptions
 from reloc_cli.training.schedule import learning_rate
+
+SNAPSHOT_DIR = "snapshots"
 
 
 @dataclass(frozen=True)
@@ -104,6 +108,8 @@ class TrainingRun:
     def stage(self, iteration: int) -> str:
         if self.spec.init and iteration < self.config.resolved_init_iterations:
             return "init"
+        if iteration < self.config.warm_iterations:
+            return "warm"
         return "main"
 
 
@@ -181,6 +187,7 @@ def setup_run(config: TrainConfig, progress: TrainProgress | None = None) -> Tra
         lambda_multi=config.lambda_multi,
         lambda_photo=config.lambda_photo,
         init_depth=config.init_depth,
+        lambda_tri=config.lambda_tri,
     )
     run = TrainingRun(config, spec, device, net, optimizer, sampler, meta, loss_options)
     if config.resume:
@@ -287,6 +294,12 @@ def save(
         metrics=metrics,
     )
     run.last_checkpoint = run.iteration
+    if run.config.keep_checkpoints:
+        # a copy per checkpoint, for curves of accuracy against training time
+        snapshot = Path(run.config.out_dir) / SNAPSHOT_DIR / f"iter-{run.iteration:07d}.pt"
+        snapshot.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_path(snapshot) as tmp:
+            shutil.copyfile(run.checkpoint_file, tmp)
 
 
 def _kept(run: TrainingRun) -> str:

@@ -73,6 +73,7 @@ class _FrameCovis:
     """One training frame's co-visibility as tensors (train resolution for keypoints)."""
 
     kp_xy_K2: torch.Tensor  # float32, pixels at H x W
+    point_world_K3: torch.Tensor  # float32, triangulated point (warm start only)
     obs_start_K: torch.Tensor  # int64, first observation row of keypoint k
     obs_count_K: torch.Tensor  # int64, >= 1
     obs_frame_M: torch.Tensor  # int64, scene frame index (training frames only)
@@ -206,6 +207,9 @@ class FrameSampler:
             out.append(
                 _FrameCovis(
                     kp_xy_K2=torch.as_tensor(kp, dtype=torch.float32, device=dev),
+                    point_world_K3=torch.as_tensor(
+                        cov.point_xyz_K3[has_obs], dtype=torch.float32, device=dev
+                    ),
                     obs_start_K=torch.as_tensor(starts, dtype=torch.int64, device=dev),
                     obs_count_K=torch.as_tensor(
                         kept_counts[has_obs], dtype=torch.int64, device=dev
@@ -321,6 +325,7 @@ class FrameSampler:
             other_cam_from_world_K44=self.native_cam_from_world_A44[other],
             other_K_K33=self.native_K_A33[other],
             other_xy_K2=cov.obs_xy_M2[rows],
+            point_world_K3=cov.point_world_K3[idx],
         )
 
     def _photometric(
