@@ -130,6 +130,13 @@ def register(app: typer.Typer) -> None:
                 "--lambda-tri", help="Warm start weight, pixels per metre. (default: 1000)"
             ),
         ] = None,
+        max_minutes: Annotated[
+            float | None,
+            typer.Option(
+                "--max-minutes",
+                help="Stop with a checkpoint after this many minutes of training.",
+            ),
+        ] = None,
         keep_checkpoints: Annotated[
             bool | None,
             typer.Option(
@@ -191,6 +198,7 @@ def register(app: typer.Typer) -> None:
             warm_iterations=warm_iterations,
             lambda_tri=lambda_tri,
             keep_checkpoints=keep_checkpoints or None,
+            max_minutes=max_minutes,
             output_scale=output_scale,
             device=device,
             seed=seed,

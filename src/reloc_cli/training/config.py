@@ -32,6 +32,7 @@ RUNTIME_FIELDS = frozenset(
         "checkpoint_every",
         "resume",
         "keep_checkpoints",
+        "max_minutes",
     }
 )
 RESUMABLE_CHANGES = RUNTIME_FIELDS | {"iterations"}
@@ -79,6 +80,8 @@ class TrainConfig:
     recipe: the preset the options came from (recorded, not interpreted by train()).
     keep_checkpoints: also keep a copy of every checkpoint as
         ``snapshots/iter-NNNNNNN.pt`` (for accuracy-against-time curves).
+    max_minutes: stop (with a checkpoint) once this call has trained this long;
+        the lr schedule still follows ``iterations``.
     """
 
     scene_path: Path
@@ -114,6 +117,7 @@ class TrainConfig:
     resume: bool = False
     recipe: str = "paper"
     keep_checkpoints: bool = False
+    max_minutes: float | None = None
 
     def __post_init__(self) -> None:
         validate(self)
@@ -195,6 +199,7 @@ def validate(c: TrainConfig) -> None:
         c.lambda_multi >= 0 and c.lambda_photo >= 0 and c.lambda_tri >= 0,
         "loss weights must be >= 0",
     )
+    _require(c.max_minutes is None or c.max_minutes > 0, "--max-minutes must be positive")
     _require(c.warm_iterations >= 0, "--warm-iterations must be >= 0")
     _require(
         c.warm_iterations == 0 or parse_loss_spec(c.loss).multi,

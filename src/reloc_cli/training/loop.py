@@ -384,6 +384,15 @@ def _loop(run: TrainingRun, bar: TrainProgress) -> TrainResult:
                 last_means = _log(log_path, run, window, time.perf_counter() - t0)
             if done % config.checkpoint_every == 0 or done == config.iterations:
                 save(run, run.sampler.state_dict(), last_means)
+            out_of_time = (
+                config.max_minutes is not None
+                and time.perf_counter() - t0 >= 60.0 * config.max_minutes
+            )
+            if out_of_time:
+                if run.last_checkpoint != done:
+                    last_means = _log(log_path, run, window, time.perf_counter() - t0)
+                    save(run, run.sampler.state_dict(), last_means)
+                break
             if sigint["stop"]:
                 if run.last_checkpoint != done:
                     save(run, run.sampler.state_dict(), window.means() or last_means)

@@ -1,0 +1,174 @@
+"""Time to accuracy: test 5cm/5° share against training wall-clock time, per recipe.
+
+Trains each recipe on the same prepared scene (the demo's synthetic scene by
+default, rendered and prepared into --out when --scene is not given), keeps a
+snapshot every --snapshot-every steps, then localizes the test split with each
+snapshot nearest below the fixed wall-clock points and reports the 5cm/5° share,
+the median pose errors and the median scene-coordinate error (the synthetic depth
+is used only to measure; training never sees it).
+
+Usage: python benchmarks/time_to_accuracy.py [--scene scene.h5] [--out tta/]
+       [--recipes paper,fast] [--minutes 15] [--points 1,2,5,10,15]
+       [--loss ang+multi] [--threads 2] [--markdown results-section.md] [--plot curves.png]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from reloc_cli.evaluation.errors import frame_errors
+from reloc_cli.evaluation.scene_coords import scene_coordinate_errors
+from reloc_cli.evaluation.summary import Threshold, summarize
+from reloc_cli.localization.localize import LocalizeConfig, localize
+from reloc_cli.localization.pose_file import read_pose_file
+from reloc_cli.scene.io import load_scene
+from reloc_cli.training.checkpoint import load_inference_model
+from reloc_cli.training.config import build_config
+from reloc_cli.training.loop import SNAPSHOT_DIR, train
+
+FIVE = Threshold(0.05, 5.0, "5cm,5deg")
+
+
+@dataclass(frozen=True)
+class Point:
+    recipe: str
+    minutes: float
+    iteration: int
+    within_5: float  # share of test frames within 5 cm and 5 degrees
+    median_t_m: float
+    median_r_deg: float
+    median_scene_coord_m: float
+
+
+def demo_scene(out: Path) -> Path:
+    """Render and prepare the demo's synthetic scene (the same settings as make demo)."""
+    from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+    from reloc_cli.synth import SynthConfig, render_dataset
+
+    dataset = out / "dataset"
+    if not (dataset / "synth.json").exists():
+        render_dataset(
+            dataset, SynthConfig(width=320, height=240, frames_per_sequence=60), progress=False
+        )
+    scene = out / "scene.h5"
+    if not scene.exists():
+        prepare_scene(PrepareConfig(dataset=dataset, out=scene, workdir=out / "colmap"))
+    return scene
+
+
+def wall_at_iteration(run: Path) -> dict[int, float]:
+    lines = (run / "metrics.jsonl").read_text().splitlines()
+    return {int(d["iteration"]): float(d["wall_s"]) for d in map(json.loads, lines)}
+
+
+def evaluate(scene_path: Path, snapshot: Path, work: Path) -> tuple[float, float, float, float]:
+    out = work / f"{snapshot.stem}.txt"
+    localize(LocalizeConfig(model=snapshot, out=out, scene=scene_path, overwrite=True), False)
+    scene = load_scene(scene_path)
+    test = [scene.frames[i] for i in scene.split_indices("test")]
+    gt = {f.name: f.cam_from_world for f in test}
+    stats = summarize(frame_errors(read_pose_file(out), gt, scene.name), [FIVE]).complete
+    model = load_inference_model(snapshot, torch.device("cpu"))
+    coord = float(np.median(scene_coordinate_errors(model, test[::5], torch.device("cpu"))))
+    return stats.within_pct(0) / 100.0, stats.median_t_m, stats.median_r_deg, coord
+
+
+def run_recipe(args: argparse.Namespace, scene: Path, recipe: str) -> list[Point]:
+    run = args.out / f"run-{recipe}"
+    config = build_config(
+        scene,
+        run,
+        recipe=recipe,
+        loss=args.loss,
+        threads=args.threads,
+        device="cpu",
+        max_minutes=args.minutes,
+        keep_checkpoints=True,
+        checkpoint_every=args.snapshot_every,
+        log_every=min(args.snapshot_every, 50),
+    )
+    if not (run / "checkpoint.pt").exists():
+        train(config, progress=True)
+    walls = wall_at_iteration(run)
+    snapshots = sorted((run / SNAPSHOT_DIR).glob("iter-*.pt"))
+    points = []
+    for minutes in args.points:
+        eligible = [s for s in snapshots if walls.get(int(s.stem[5:]), 1e18) <= 60 * minutes]
+        if not eligible:
+            continue
+        snap = eligible[-1]
+        within, t, r, coord = evaluate(scene, snap, run / "eval")
+        points.append(Point(recipe, minutes, int(snap.stem[5:]), within, t, r, coord))
+        print(
+            f"{recipe:6s} {minutes:5.1f} min  iter {points[-1].iteration:6d}  "
+            f"5cm/5°: {within:6.1%}  t {t * 100:7.1f} cm  R {r:6.2f}°  coord {coord:.3f} m"
+        )
+    return points
+
+
+def markdown(points: list[Point]) -> str:
+    rows = [
+        "| recipe | minutes | iterations | 5cm/5° | median t | median R | median coord err |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    rows += [
+        f"| {p.recipe} | {p.minutes:g} | {p.iteration} | {p.within_5:.1%} | "
+        f"{p.median_t_m * 100:.1f} cm | {p.median_r_deg:.2f}° | {p.median_scene_coord_m:.3f} m |"
+        for p in points
+    ]
+    return "\n".join(rows) + "\n"
+
+
+def plot(points: list[Point], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for recipe in sorted({p.recipe for p in points}):
+        ps = [p for p in points if p.recipe == recipe]
+        a.plot([p.minutes for p in ps], [100 * p.within_5 for p in ps], "o-", label=recipe)
+        b.semilogy(
+            [p.minutes for p in ps], [p.median_scene_coord_m for p in ps], "o-", label=recipe
+        )
+    a.set(xlabel="training minutes (this machine)", ylabel="test frames within 5cm/5° (%)")
+    b.set(xlabel="training minutes (this machine)", ylabel="median scene-coordinate error (m)")
+    a.legend()
+    b.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scene", type=Path)
+    parser.add_argument("--out", type=Path, default=Path("tta-out"))
+    parser.add_argument("--recipes", default="paper,fast")
+    parser.add_argument("--loss", default="ang+multi")
+    parser.add_argument("--minutes", type=float, default=15.0)
+    parser.add_argument("--points", default="1,2,5,10,15")
+    parser.add_argument("--snapshot-every", type=int, default=250)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--markdown", type=Path)
+    parser.add_argument("--plot", type=Path)
+    args = parser.parse_args()
+    args.points = [float(p) for p in args.points.split(",") if float(p) <= args.minutes]
+    args.out.mkdir(parents=True, exist_ok=True)
+    scene = args.scene or demo_scene(args.out)
+    points = [p for r in args.recipes.split(",") for p in run_recipe(args, scene, r)]
+    print(markdown(points))
+    if args.markdown:
+        args.markdown.write_text(markdown(points))
+    if args.plot:
+        plot(points, args.plot)
+
+
+if __name__ == "__main__":
+    main()
