@@ -108,7 +108,7 @@ class TrainingRun:
     def stage(self, iteration: int) -> str:
         if self.spec.init and iteration < self.config.resolved_init_iterations:
             return "init"
-        if iteration < self.config.warm_iterations:
+        if self.spec.multi and iteration < self.config.warm_iterations:
             return "warm"
         return "main"
 
