@@ -70,12 +70,14 @@ class ResidualBody(nn.Module):
     parameters; 0.5: 1.7M.
     """
 
-    def __init__(self, width: float) -> None:
+    def __init__(self, width: float, norm: bool = False) -> None:
         super().__init__()
         c1, c2, c3, c4, c5 = (max(1, round(n * width)) for n in (32, 64, 128, 256, 512))
 
-        def conv(i: int, o: int, k: int, s: int = 1) -> nn.Conv2d:
-            return nn.Conv2d(i, o, k, s, k // 2, device="meta")
+        def conv(i: int, o: int, k: int, s: int = 1) -> nn.Module:
+            layer = nn.Conv2d(i, o, k, s, k // 2, device="meta")
+            # norm: BatchNorm after each conv (not in DSAC*), for higher usable lrs
+            return nn.Sequential(layer, nn.BatchNorm2d(o, device="meta")) if norm else layer
 
         self.stem = nn.ModuleList([conv(3, c1, 3), conv(c1, c2, 3, 2), conv(c2, c3, 3, 2)])
         self.stem.append(conv(c3, c4, 3, 2))
@@ -84,7 +86,7 @@ class ResidualBody(nn.Module):
         self.res2_skip = conv(c4, c5, 1)
         self.res3 = nn.ModuleList([conv(c5, c5, 1), conv(c5, c5, 1), conv(c5, c5, 1)])
         self.fc = nn.ModuleList([conv(c5, c5, 1), conv(c5, c5, 1)])
-        self.head = conv(c5, 3, 1)
+        self.head = nn.Conv2d(c5, 3, 1, device="meta")
 
     @staticmethod
     def _chain(layers: nn.ModuleList, x: Tensor) -> Tensor:
@@ -132,6 +134,12 @@ ARCHS: dict[str, ArchInfo] = {
             lambda: ResidualBody(0.5),
         ),
         ArchInfo(
+            "half-bn",
+            1_728_771,
+            "half with BatchNorm after every conv (not in DSAC*): 1.7M parameters",
+            lambda: ResidualBody(0.5, norm=True),
+        ),
+        ArchInfo(
             "tiny",
             108_459,
             "DSAC*-shaped FCN at 1/8 width: 108K parameters (tests, smoke runs)",
@@ -169,6 +177,12 @@ def _initialise(body: nn.Module, generator: torch.Generator) -> None:
     """He-normal for ReLU layers, HEAD_INIT_GAIN / sqrt(fan_in) normal for the head, zero biases."""
     head = body.head
     for module in body.modules():
+        if isinstance(module, nn.BatchNorm2d):
+            # to_empty left its buffers uninitialised
+            module.reset_running_stats()
+            nn.init.ones_(module.weight)
+            nn.init.zeros_(module.bias)
+            continue
         if not isinstance(module, nn.Conv2d):
             continue
         if module is head:
