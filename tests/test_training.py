@@ -281,3 +281,24 @@ def test_trains_on_a_rendered_synthetic_dataset(tmp_path: Path) -> None:
     assert all(np.isfinite(losses)) and min(losses[1:]) < losses[0], losses
     model = load_inference_model(tmp_path / "run", torch.device("cpu"))
     assert (model.image_width, model.image_height, model.scene_name) == (64, 48, "synth")
+
+
+def test_warm_start_stage_snapshots_and_time_limit(box: BoxScene, tmp_path: Path) -> None:
+    # the warm stage covers the first steps of a +multi loss, then the paper's loss alone
+    config = tiny(box, tmp_path / "run", loss="ang+multi", warm_iterations=8, keep_checkpoints=True)
+    train(config, progress=False)
+    records = read_metrics(tmp_path / "run" / "metrics.jsonl")
+    assert [r["stage"] for r in records] == ["warm", "warm", "main"]
+    assert "tri" in records[0] and "tri" not in records[-1]
+    snapshots = sorted(p.name for p in (tmp_path / "run" / "snapshots").glob("*.pt"))
+    assert snapshots == ["iter-0000005.pt", "iter-0000010.pt", "iter-0000012.pt"]
+    # without co-visibility terms the warm start does not apply
+    plain = train(tiny(box, tmp_path / "plain", warm_iterations=8), progress=False)
+    stages = {r["stage"] for r in read_metrics(tmp_path / "plain" / "metrics.jsonl")}
+    assert plain.iteration == 12 and stages == {"main"}
+    # a time limit stops early with a checkpoint at the step reached
+    limited = train(
+        tiny(box, tmp_path / "limited", iterations=100_000, max_minutes=1e-4), progress=False
+    )
+    assert 1 <= limited.iteration < 100_000
+    assert limited.checkpoint_iteration == limited.iteration
