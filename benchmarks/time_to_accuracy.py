@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from reloc_cli.demo_scene import demo_scene
 from reloc_cli.evaluation.errors import frame_errors
 from reloc_cli.evaluation.scene_coords import scene_coordinate_errors
 from reloc_cli.evaluation.summary import Threshold, summarize
@@ -44,22 +45,6 @@ class Point:
     median_t_m: float
     median_r_deg: float
     median_scene_coord_m: float
-
-
-def demo_scene(out: Path) -> Path:
-    """Render and prepare the demo's synthetic scene (the same settings as make demo)."""
-    from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
-    from reloc_cli.synth import SynthConfig, render_dataset
-
-    dataset = out / "dataset"
-    if not (dataset / "synth.json").exists():
-        render_dataset(
-            dataset, SynthConfig(width=320, height=240, frames_per_sequence=60), progress=False
-        )
-    scene = out / "scene.h5"
-    if not scene.exists():
-        prepare_scene(PrepareConfig(dataset=dataset, out=scene, workdir=out / "colmap"))
-    return scene
 
 
 def wall_at_iteration(run: Path) -> dict[int, float]:

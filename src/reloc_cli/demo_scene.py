@@ -1,0 +1,24 @@
+"""The built-in synthetic demo scene (what `make demo` renders), for scripts.
+
+examples/demo.sh passes the same settings to `reloc synth` on the command line.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+DEMO_SYNTH = {"width": 320, "height": 240, "frames_per_sequence": 60}
+
+
+def demo_scene(out: Path, progress: bool = False) -> Path:
+    """Render (once) and prepare (once) the demo scene under ``out``; returns scene.h5."""
+    from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+    from reloc_cli.synth import SynthConfig, render_dataset
+
+    dataset = out / "dataset"
+    if not (dataset / "synth.json").exists():
+        render_dataset(dataset, SynthConfig(**DEMO_SYNTH), progress=progress)
+    scene = out / "scene.h5"
+    if not scene.exists():
+        prepare_scene(PrepareConfig(dataset=dataset, out=scene, workdir=out / "colmap"), progress)
+    return scene
