@@ -21,15 +21,10 @@ else ``main``), backward, Adam step at the schedule's lr (``schedule``).
 
 from __future__ import annotations
 
-import contextlib
 import shutil
-import signal
-import threading
 import time
-from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
@@ -50,6 +45,7 @@ from reloc_cli.training.metrics_log import (
     append_metrics,
     truncate_after,
 )
+from reloc_cli.training.process import deferred_sigint, torch_threads
 from reloc_cli.training.progress import TrainProgress
 from reloc_cli.training.sampler import FrameSampler, SamplerOptions
 from reloc_cli.training.schedule import learning_rate
@@ -308,42 +304,9 @@ def _kept(run: TrainingRun) -> str:
     return f"the last good checkpoint (iteration {run.last_checkpoint}) is kept in {run.checkpoint_file}"
 
 
-@contextlib.contextmanager
-def _torch_threads(threads: int | None) -> Iterator[None]:
-    if threads is None:
-        yield
-        return
-    previous = torch.get_num_threads()
-    torch.set_num_threads(threads)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
-
-
-@contextlib.contextmanager
-def _deferred_sigint() -> Iterator[dict[str, bool]]:
-    """Turn the first Ctrl-C into a flag checked between steps; a second one interrupts."""
-    flag = {"stop": False}
-    if threading.current_thread() is not threading.main_thread():
-        yield flag
-        return
-
-    def handler(signum: int, frame: Any) -> None:
-        if flag["stop"]:
-            raise KeyboardInterrupt
-        flag["stop"] = True
-
-    previous = signal.signal(signal.SIGINT, handler)
-    try:
-        yield flag
-    finally:
-        signal.signal(signal.SIGINT, previous)
-
-
 def train(config: TrainConfig, progress: bool = True) -> TrainResult:
     """Train (or resume) a run; see the module docstring. Raises RelocError subclasses."""
-    with _torch_threads(config.threads):
+    with torch_threads(config.threads):
         bar = TrainProgress(enabled=progress)
         with bar:
             run = setup_run(config, bar)
@@ -358,7 +321,7 @@ def _loop(run: TrainingRun, bar: TrainProgress) -> TrainResult:
     start_iteration, interrupted = run.iteration, False
     bar.start_training(config.iterations, run.iteration)
     t0 = time.perf_counter()
-    with _deferred_sigint() as sigint:
+    with deferred_sigint() as sigint:
         while run.iteration < config.iterations:
             sampler_state = run.sampler.state_dict()  # the state before this step's draws
             try:

@@ -112,8 +112,8 @@ class FrameSampler:
         self.neighbours = self._load_neighbours(scene) if options.photo else None
         pool = np.arange(len(self.train_index))
         if options.photo:
-            assert self.neighbours is not None
-            pool = np.array([i for i in pool if len(self.neighbours[i]) > 0], np.int64)
+            neighbours = self.neighbours or []
+            pool = np.array([i for i in pool if len(neighbours[i]) > 0], np.int64)
             if len(pool) == 0:
                 raise ConfigError(
                     f"the photo loss needs neighbours, but no training frame of scene "
@@ -303,7 +303,8 @@ class FrameSampler:
         return batch
 
     def _multiview(self, i: int, ox: int, oy: int) -> MultiViewTargets | None:
-        assert self.covis is not None
+        if self.covis is None:  # only built for +multi losses
+            raise RuntimeError("multi-view targets asked for, but the sampler has no co-visibility")
         cov = self.covis[i]
         if cov is None:
             return None
@@ -331,7 +332,8 @@ class FrameSampler:
     def _photometric(
         self, image_B3HW: torch.Tensor, windows: list[tuple[int, int, int]]
     ) -> PhotometricTargets:
-        assert self.neighbours is not None
+        if self.neighbours is None:  # only built for +photo losses
+            raise RuntimeError("photometric targets asked for, but the sampler has no neighbours")
         picks = []
         for i, _, _ in windows:
             nb = self.neighbours[i]
