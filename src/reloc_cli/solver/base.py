@@ -125,6 +125,26 @@ def reprojection_inliers(
     return (Z > 0) & (du * du + dv * dv < threshold_px * threshold_px)
 
 
+def accept_external_pose(
+    cam_from_world_44: np.ndarray,
+    xy_N2: np.ndarray,
+    xyz_N3: np.ndarray,
+    K_33: np.ndarray,
+    options: SolverOptions,
+    who: str,
+) -> PoseEstimate:
+    """A pose from another library, with inliers counted by our own test, so that every
+    solver reports inliers alike; non-finite poses and too few inliers fail."""
+    N = len(xy_N2)
+    if not np.all(np.isfinite(cam_from_world_44)):
+        return failed(N, "no-valid-hypothesis", f"{who} returned a non-finite pose")
+    mask = reprojection_inliers(cam_from_world_44, xy_N2, xyz_N3, K_33, options.threshold_px)
+    n_inl = int(mask.sum())
+    if n_inl < options.min_inliers:
+        return failed(N, "too-few-inliers", f"{n_inl} inliers (< {options.min_inliers})")
+    return PoseEstimate(cam_from_world_44, mask, "ok", "", n_inl)
+
+
 def _valid_input(
     xy_N2: np.ndarray, xyz_N3: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, PoseEstimate | None]:

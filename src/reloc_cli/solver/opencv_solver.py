@@ -10,7 +10,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from reloc_cli.solver.base import PoseEstimate, SolverOptions, failed, reprojection_inliers
+from reloc_cli.solver.base import PoseEstimate, SolverOptions, accept_external_pose, failed
 
 
 def usac_params(options: SolverOptions, rng: np.random.Generator) -> cv2.UsacParams:
@@ -44,10 +44,4 @@ def solve(
     cam_from_world = np.eye(4)
     cam_from_world[:3, :3] = cv2.Rodrigues(rvec)[0]
     cam_from_world[:3, 3] = tvec.reshape(3)
-    if not np.all(np.isfinite(cam_from_world)):
-        return failed(N, "no-valid-hypothesis", "cv2.solvePnPRansac returned a non-finite pose")
-    mask = reprojection_inliers(cam_from_world, xy_N2, xyz_N3, K_33, options.threshold_px)
-    n_inl = int(mask.sum())
-    if n_inl < options.min_inliers:
-        return failed(N, "too-few-inliers", f"{n_inl} inliers (< {options.min_inliers})")
-    return PoseEstimate(cam_from_world, mask, "ok", "", n_inl)
+    return accept_external_pose(cam_from_world, xy_N2, xyz_N3, K_33, options, "cv2.solvePnPRansac")

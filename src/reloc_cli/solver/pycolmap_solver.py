@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from reloc_cli.solver.base import PoseEstimate, SolverOptions, failed, reprojection_inliers
+from reloc_cli.solver.base import PoseEstimate, SolverOptions, accept_external_pose, failed
 
 
 def _camera(K_33: np.ndarray, xy_N2: np.ndarray):
@@ -56,10 +56,4 @@ def solve(
         return failed(N, "no-valid-hypothesis", "pycolmap found no pose")
     cam_from_world = np.eye(4)
     cam_from_world[:3, :] = np.asarray(result["cam_from_world"].matrix(), dtype=np.float64)
-    if not np.all(np.isfinite(cam_from_world)):
-        return failed(N, "no-valid-hypothesis", "pycolmap returned a non-finite pose")
-    mask = reprojection_inliers(cam_from_world, xy_N2, xyz_N3, K_33, options.threshold_px)
-    n_inl = int(mask.sum())
-    if n_inl < options.min_inliers:
-        return failed(N, "too-few-inliers", f"{n_inl} inliers (< {options.min_inliers})")
-    return PoseEstimate(cam_from_world, mask, "ok", "", n_inl)
+    return accept_external_pose(cam_from_world, xy_N2, xyz_N3, K_33, options, "pycolmap")
