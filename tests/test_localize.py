@@ -22,7 +22,7 @@ from reloc_cli.localization.localize import (
     side_file_path,
 )
 from reloc_cli.localization.pose_file import read_pose_file
-from reloc_cli.scene.data import CovisibilityTable, SceneData
+from reloc_cli.scene.data import SceneData
 from reloc_cli.scene.io import save_scene
 from reloc_cli.solver import SolverOptions
 
@@ -119,14 +119,7 @@ def test_scene_split_and_failed_frame(tmp_path, run_dir, monkeypatch):
         )
         for i, img in enumerate(images)
     ]
-    scene = SceneData(
-        name="fake",
-        root=tmp_path / "data",
-        frames=frames,
-        neighbour_offsets_F1=np.zeros(len(frames) + 1, np.int64),
-        neighbour_index=np.zeros(0, np.int64),
-        covis=CovisibilityTable.empty(len(frames)),
-    )
+    scene = SceneData.bare("fake", tmp_path / "data", frames)
     scene_path = save_scene(tmp_path / "scene.h5", scene)
     model = stand_in_model(images, nan_images=(2,))
     _use(monkeypatch, model)

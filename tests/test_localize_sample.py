@@ -20,7 +20,7 @@ from reloc_cli.geometry import pose_errors, transform_points, unproject
 from reloc_cli.localization import localize as localize_mod
 from reloc_cli.localization.localize import LocalizeConfig, localize
 from reloc_cli.localization.pose_file import read_pose_file
-from reloc_cli.scene.data import CovisibilityTable, SceneData
+from reloc_cli.scene.data import SceneData
 from reloc_cli.scene.io import save_scene
 from reloc_cli.training.checkpoint import InferenceModel
 
@@ -44,14 +44,7 @@ def _depth_coordinates(frame, net_w: int, net_h: int) -> np.ndarray:
 def test_hololens_test_split(sample_data, tmp_path, monkeypatch):
     frames = read_dataset(sample_data / "hololens-cafe")
     test = [f for f in frames if f.split == "test"][:6]
-    scene = SceneData(
-        name="hololens-cafe",
-        root=sample_data / "hololens-cafe",
-        frames=test,
-        neighbour_offsets_F1=np.zeros(len(test) + 1, np.int64),
-        neighbour_index=np.zeros(0, np.int64),
-        covis=CovisibilityTable.empty(len(test)),
-    )
+    scene = SceneData.bare("hololens-cafe", sample_data / "hololens-cafe", test)
     scene_path = save_scene(tmp_path / "scene.h5", scene)
     table = {}
     for f in test:

@@ -13,20 +13,12 @@ from reloc_cli.losses.photometric import (
     project_into_neighbour,
     ssim_3x3,
 )
+from test_losses_multiview import rigid
 
 F64 = torch.float64
 H, W = 24, 32  # the prediction grid, and the size both images are given at
 K_HW = torch.tensor([[27.0, 0.0, 15.2], [0.0, 29.0, 11.7], [0.0, 0.0, 1.0]], dtype=F64)
 PLANE_Z = 2.5  # the world plane z = 2.5 m, textured
-
-
-def rigid(omega: list[float], t: list[float]) -> torch.Tensor:
-    w = torch.tensor(omega, dtype=F64)
-    skew = torch.tensor([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]], dtype=F64)
-    T = torch.eye(4, dtype=F64)
-    T[:3, :3] = torch.linalg.matrix_exp(skew)
-    T[:3, 3] = torch.tensor(t, dtype=F64)
-    return T
 
 
 WORLD_FROM_CAM1 = rigid([0.02, -0.03, 0.01], [0.0, 0.0, 0.0])

@@ -103,6 +103,18 @@ class SceneData:
     covis: CovisibilityTable
     provenance: dict = field(default_factory=dict)
 
+    @classmethod
+    def bare(cls, name: str, root: Path, frames: list[Frame]) -> SceneData:
+        """A scene with frames only: no neighbours and no co-visibility (``--covis none``)."""
+        return cls(
+            name=name,
+            root=root,
+            frames=frames,
+            neighbour_offsets_F1=np.zeros(len(frames) + 1, np.int64),
+            neighbour_index=np.zeros(0, np.int64),
+            covis=CovisibilityTable.empty(len(frames)),
+        )
+
     def neighbours(self, f: int) -> np.ndarray:
         return self.neighbour_index[self.neighbour_offsets_F1[f] : self.neighbour_offsets_F1[f + 1]]
 
