@@ -10,6 +10,12 @@ is used only to measure; training never sees it).
 Usage: python benchmarks/time_to_accuracy.py [--scene scene.h5] [--out tta/]
        [--recipes paper,fast] [--minutes 15] [--points 1,2,5,10,15]
        [--loss ang+multi] [--threads 2] [--markdown results-section.md] [--plot curves.png]
+       [--snapshot-every paper=10,fast=250] [--test-stride paper=4,fast=1]
+
+--snapshot-every and --test-stride take one number for all recipes or one per
+recipe: the paper's full-size net makes about ten steps a minute here and needs
+about 2 s per test frame, so it is snapshotted more often and may be evaluated on
+every k-th test frame (the table says how many frames each row used).
 """
 
 from __future__ import annotations
@@ -41,6 +47,7 @@ class Point:
     recipe: str
     minutes: float
     iteration: int
+    test_frames: int
     within_5: float  # share of test frames within 5 cm and 5 degrees
     median_t_m: float
     median_r_deg: float
@@ -52,16 +59,29 @@ def wall_at_iteration(run: Path) -> dict[int, float]:
     return {int(d["iteration"]): float(d["wall_s"]) for d in map(json.loads, lines)}
 
 
-def evaluate(scene_path: Path, snapshot: Path, work: Path) -> tuple[float, float, float, float]:
-    out = work / f"{snapshot.stem}.txt"
-    localize(LocalizeConfig(model=snapshot, out=out, scene=scene_path, overwrite=True), False)
+def per_recipe(spec: str, recipe: str) -> int:
+    """'250' for every recipe, or 'paper=10,fast=250'."""
+    if "=" not in spec:
+        return int(spec)
+    values = dict(item.split("=", 1) for item in spec.split(","))
+    if recipe not in values:
+        raise SystemExit(f"error: no value for recipe {recipe!r} in {spec!r}")
+    return int(values[recipe])
+
+
+def evaluate(
+    scene_path: Path, snapshot: Path, work: Path, stride: int
+) -> tuple[int, float, float, float, float]:
     scene = load_scene(scene_path)
-    test = [scene.frames[i] for i in scene.split_indices("test")]
+    test = [scene.frames[i] for i in scene.split_indices("test")][::stride]
+    out = work / f"{snapshot.stem}.txt"
+    config = LocalizeConfig(model=snapshot, out=out, scene=scene_path, overwrite=True, every=stride)
+    localize(config, False)
     gt = {f.name: f.cam_from_world for f in test}
     stats = summarize(frame_errors(read_pose_file(out), gt, scene.name), [FIVE]).complete
     model = load_inference_model(snapshot, torch.device("cpu"))
     coord = float(np.median(scene_coordinate_errors(model, test[::5], torch.device("cpu"))))
-    return stats.within_pct(0) / 100.0, stats.median_t_m, stats.median_r_deg, coord
+    return len(test), stats.within_pct(0) / 100.0, stats.median_t_m, stats.median_r_deg, coord
 
 
 def run_recipe(args: argparse.Namespace, scene: Path, recipe: str) -> list[Point]:
@@ -75,8 +95,8 @@ def run_recipe(args: argparse.Namespace, scene: Path, recipe: str) -> list[Point
         device="cpu",
         max_minutes=args.minutes,
         keep_checkpoints=True,
-        checkpoint_every=args.snapshot_every,
-        log_every=min(args.snapshot_every, 50),
+        checkpoint_every=per_recipe(args.snapshot_every, recipe),
+        log_every=min(per_recipe(args.snapshot_every, recipe), 50),
     )
     if not (run / "checkpoint.pt").exists():
         train(config, progress=True)
@@ -88,8 +108,9 @@ def run_recipe(args: argparse.Namespace, scene: Path, recipe: str) -> list[Point
         if not eligible:
             continue
         snap = eligible[-1]
-        within, t, r, coord = evaluate(scene, snap, run / "eval")
-        points.append(Point(recipe, minutes, int(snap.stem[5:]), within, t, r, coord))
+        stride = per_recipe(args.test_stride, recipe)
+        frames, within, t, r, coord = evaluate(scene, snap, run / "eval", stride)
+        points.append(Point(recipe, minutes, int(snap.stem[5:]), frames, within, t, r, coord))
         print(
             f"{recipe:6s} {minutes:5.1f} min  iter {points[-1].iteration:6d}  "
             f"5cm/5°: {within:6.1%}  t {t * 100:7.1f} cm  R {r:6.2f}°  coord {coord:.3f} m"
@@ -97,14 +118,21 @@ def run_recipe(args: argparse.Namespace, scene: Path, recipe: str) -> list[Point
     return points
 
 
+def _median(value: float, unit: str, digits: int) -> str:
+    # the median over all frames is infinite when half of them failed
+    return f"{value:.{digits}f}{' ' if unit == 'cm' else ''}{unit}" if np.isfinite(value) else "—"
+
+
 def markdown(points: list[Point]) -> str:
     rows = [
-        "| recipe | minutes | iterations | 5cm/5° | median t | median R | median coord err |",
-        "|---|---|---|---|---|---|---|",
+        "| recipe | minutes | iterations | test frames | 5cm/5° | median t | median R "
+        "| median coord err |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     rows += [
-        f"| {p.recipe} | {p.minutes:g} | {p.iteration} | {p.within_5:.1%} | "
-        f"{p.median_t_m * 100:.1f} cm | {p.median_r_deg:.2f}° | {p.median_scene_coord_m:.3f} m |"
+        f"| {p.recipe} | {p.minutes:g} | {p.iteration} | {p.test_frames} | {p.within_5:.1%} | "
+        f"{_median(p.median_t_m * 100, 'cm', 1)} | {_median(p.median_r_deg, '°', 2)} | "
+        f"{p.median_scene_coord_m:.3f} m |"
         for p in points
     ]
     return "\n".join(rows) + "\n"
@@ -139,7 +167,8 @@ def main() -> None:
     parser.add_argument("--loss", default="ang+multi")
     parser.add_argument("--minutes", type=float, default=15.0)
     parser.add_argument("--points", default="1,2,5,10,15")
-    parser.add_argument("--snapshot-every", type=int, default=250)
+    parser.add_argument("--snapshot-every", default="paper=10,fast=250")
+    parser.add_argument("--test-stride", default="paper=4,fast=1")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--markdown", type=Path)
     parser.add_argument("--plot", type=Path)

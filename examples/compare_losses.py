@@ -5,8 +5,13 @@ For each loss (default: rep, rep+init, ang, ang+multi, ang+photo) it trains with
 `fast` recipe's network, input and optimiser but WITHOUT the triangulated warm start
 (so that only the paper's losses differ between runs), localizes the test split,
 then writes to --results: the side-by-side table of `reloc report`, the training
-curves (loss and share of valid predictions against iterations) as a PNG, the
-settings, the machine and the wall time.
+curves (loss, share of valid predictions, and the median scene-coordinate error of
+the test frames against iterations) as a PNG, the settings, the machine and the
+wall time. The scene-coordinate error needs depth (a synthetic scene has it); it
+is measured on every 5th test frame of eight snapshots per run, never trained on.
+
+Runs already trained in --out are localized again, not retrained, so several calls
+with disjoint --losses can train side by side before one call writes the page.
 
 Usage: python examples/compare_losses.py [--out cmp-out] [--scene scene.h5]
        [--iterations 1500] [--losses rep,rep+init,ang,ang+multi,ang+photo]
@@ -22,14 +27,20 @@ import platform
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
 from reloc_cli.demo_scene import demo_scene
 from reloc_cli.evaluation.render import render_report
 from reloc_cli.evaluation.report import ReportConfig, build_report
+from reloc_cli.evaluation.scene_coords import scene_coordinate_errors
 from reloc_cli.localization.localize import LocalizeConfig, localize
+from reloc_cli.scene.io import load_scene
+from reloc_cli.training.checkpoint import load_inference_model
 from reloc_cli.training.config import build_config
-from reloc_cli.training.loop import train
+from reloc_cli.training.loop import SNAPSHOT_DIR, train
+
+SNAPSHOTS = 8  # per run, for the scene-coordinate error curve
 
 
 def run_name(loss: str) -> str:
@@ -51,12 +62,14 @@ def train_and_localize(args: argparse.Namespace, scene: Path, loss: str) -> tupl
         device="cpu",
         arch=args.arch,
         log_every=max(1, args.iterations // 30),
-        checkpoint_every=args.iterations,
+        checkpoint_every=max(1, args.iterations // SNAPSHOTS),
+        keep_checkpoints=True,
     )
-    t0 = time.perf_counter()
     if not (run / "checkpoint.pt").exists():
         train(config, progress=not args.quiet)
-    wall = time.perf_counter() - t0
+    # from the run's own log, so a run trained by an earlier call reports its real time
+    last = (run / "metrics.jsonl").read_text().splitlines()[-1]
+    wall = float(json.loads(last)["wall_s"])
     poses = run / "poses.txt"
     localize(
         LocalizeConfig(model=run, out=poses, scene=scene, seed=args.seed, overwrite=True),
@@ -65,23 +78,58 @@ def train_and_localize(args: argparse.Namespace, scene: Path, loss: str) -> tupl
     return poses, wall
 
 
-def curves(args: argparse.Namespace, losses: list[str], path: Path) -> None:
+def coordinate_errors(run: Path, scene: Path) -> dict[int, float]:
+    """Iteration -> median scene-coordinate error (m) of every 5th test frame, per snapshot.
+
+    Empty when the test frames have no depth."""
+    frames = [f for f in load_scene(scene).frames if f.split == "test"][::5]
+    if not frames or any(f.depth_path is None for f in frames):
+        return {}
+    errors = {}
+    for snapshot in sorted((run / SNAPSHOT_DIR).glob("iter-*.pt")):
+        model = load_inference_model(snapshot, torch.device("cpu"))
+        errors[model.iteration] = float(
+            np.median(scene_coordinate_errors(model, frames, torch.device("cpu")))
+        )
+    return errors
+
+
+def start_error(args: argparse.Namespace, scene: Path) -> float | None:
+    """The error of the shared initial weights (same seed for every run), after one
+    `ang` step at the warm-up's tiny learning rate."""
+    run = args.out / "start"
+    config = build_config(
+        scene, run, recipe="fast", loss="ang", iterations=1, warm_iterations=0,
+        seed=args.seed, threads=args.threads, device="cpu", arch=args.arch,
+        checkpoint_every=1, keep_checkpoints=True,
+    )  # fmt: skip
+    if not (run / "checkpoint.pt").exists():
+        train(config, progress=False)
+    return next(iter(coordinate_errors(run, scene).values()), None)
+
+
+def curves(
+    args: argparse.Namespace, losses: list[str], errors: dict[str, dict[int, float]], path: Path
+) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    fig, (a, b, c) = plt.subplots(1, 3, figsize=(15, 4))
     for loss in losses:
         lines = (args.out / run_name(loss) / "metrics.jsonl").read_text().splitlines()
         records = [json.loads(line) for line in lines]
         it = [r["iteration"] for r in records]
         a.semilogy(it, [r["loss"] for r in records], label=loss)
         b.plot(it, [100 * r["valid_share"] for r in records], label=loss)
+        if errors.get(loss):
+            c.semilogy(list(errors[loss]), list(errors[loss].values()), "o-", label=loss)
     a.set(xlabel="iteration", ylabel="training loss")
     b.set(xlabel="iteration", ylabel="valid predictions (%): in front, within 10 px")
-    a.legend()
-    b.legend()
+    c.set(xlabel="iteration", ylabel="median scene-coordinate error, test (m)")
+    for axis in (a, b, c):
+        axis.legend()
     fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
@@ -114,9 +162,20 @@ def main() -> None:
             labels=tuple(losses),
         )
     )
+    errors = {loss: coordinate_errors(args.out / run_name(loss), scene) for loss in losses}
+    start = start_error(args, scene)
     png = results.with_suffix(".png")
-    curves(args, losses, png)
+    curves(args, losses, errors, png)
     table = render_report(report, "markdown")
+    coord_rows = [
+        "| loss | " + " | ".join(f"iter {i}" for i in next(iter(errors.values()), {})) + " |",
+    ]
+    coord_rows.append("|---" * (len(coord_rows[0].split("|")) - 2) + "|")
+    coord_rows += [
+        f"| {loss} | " + " | ".join(f"{e:.3g} m" for e in errors[loss].values()) + " |"
+        for loss in losses
+        if errors[loss]
+    ]
     total = time.perf_counter() - t_start
     text = "\n".join(
         [
@@ -126,10 +185,21 @@ def main() -> None:
             f"optimiser without the warm start, {args.iterations} iterations each, seed "
             f"{args.seed}; `rep+init` spends a third of them on constant-depth targets.",
             f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__},"
-            f" {args.threads} threads. Wall time {total / 60:.1f} min in all; training per "
-            "loss: " + ", ".join(f"{k} {v:.0f} s" for k, v in walls.items()) + ".",
+            f" {args.threads} threads. This call took {total / 60:.1f} min; training time per "
+            "loss, from each run's log: "
+            + ", ".join(f"{k} {v:.0f} s" for k, v in walls.items())
+            + ".",
             "",
             table,
+            "Median scene-coordinate error of the test frames (every 5th; against the "
+            "synthetic depth, which training never sees) at each snapshot:",
+            "",
+            *(coord_rows if any(errors.values()) else ["(no depth: not measured)"]),
+            "",
+            f"At the start (the initial weights all runs share): {start:.3g} m."
+            if start is not None
+            else "",
+            "",
             f"![training curves]({png.name})",
             "",
         ]

@@ -30,5 +30,7 @@ def test_compare_losses_writes_a_results_page(tmp_path: Path) -> None:
     page = (out / "results.md").read_text()
     assert "| Scene | ang | ang failed | ang+multi | ang+multi failed |" in page
     assert "| Complete |" in page and "3 iterations each" in page
+    assert "Median scene-coordinate error of the test frames" in page
+    assert "| ang+multi | " in page and "At the start" in page  # the error table and start
     assert (out / "results.png").stat().st_size > 1000
     assert (out / "ang-multi" / "poses.txt").is_file()

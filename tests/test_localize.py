@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -138,6 +139,14 @@ def test_scene_split_and_failed_frame(tmp_path, run_dir, monkeypatch):
     assert side["counts"] == {"images": 3, "solved": 2, "failed": 1}
     failed = next(f for f in side["frames"] if f["status"] == "failed")
     assert failed["reason"] == "too-few-valid-points" and failed["valid_points"] == 0
+    # every=2: the first and third test frames only
+    every = localize(
+        dataclasses.replace(config, out=tmp_path / "every.txt", every=2), progress=False
+    )
+    assert every.num_images == 2
+    _check_poses(tmp_path / "every.txt", images[1::2])  # the failing frame is skipped
+    with pytest.raises(ConfigError, match="every must be at least 1"):
+        localize(dataclasses.replace(config, out=tmp_path / "x.txt", every=0), progress=False)
 
 
 def test_deterministic_for_a_seed(tmp_path, run_dir, monkeypatch):

@@ -106,3 +106,22 @@ def test_fast_recipe_smoke_run_lowers_the_loss(tmp_path: Path) -> None:
     assert result.sample_size == (32, 24) and result.iteration == 100
     losses = [r["loss"] for r in read_metrics(tmp_path / "run" / "metrics.jsonl")]
     assert losses[-1] < 0.9 * losses[0], losses
+
+
+def test_fast_warm_start_follows_a_longer_run() -> None:
+    longer = build_config(Path("s.h5"), Path("run"), recipe="fast", iterations=16000)
+    assert longer.warm_iterations == 16000
+    explicit = build_config(
+        Path("s.h5"), Path("run"), recipe="fast", iterations=16000, warm_iterations=500
+    )
+    assert explicit.warm_iterations == 500
+    # the paper recipe has no warm start, whatever the length
+    assert build_config(Path("s.h5"), Path("run"), iterations=16000).warm_iterations == 0
+
+
+def test_resuming_a_longer_fast_run_keeps_its_warm_start(monkeypatch) -> None:
+    stored = build_config(Path("s.h5"), Path("run"), recipe="fast", iterations=16000)
+    monkeypatch.setattr("reloc_cli.training.checkpoint.stored_config", lambda _path: stored)
+    resumed = build_config(Path("s.h5"), Path("run"), recipe="fast", resume=True, iterations=16000)
+    assert resumed.warm_iterations == 16000 and resumed.resume
+    assert dataclasses.replace(resumed, resume=False) == stored

@@ -47,6 +47,7 @@ class LocalizeConfig:
         ``intrinsics`` = (fx, fy, cx, cy)); or ``scene`` + ``split``, not both.
     out: the pose file; the side file is ``<out>.json`` (e.g. poses.txt.json).
     batch_size: images per network forward (images of one input size only).
+    every: with ``scene``, localize every k-th frame of the split only (quick checks).
     """
 
     model: Path
@@ -62,6 +63,7 @@ class LocalizeConfig:
     seed: int = 0
     batch_size: int = 1
     overwrite: bool = False
+    every: int = 1
 
 
 @dataclass(frozen=True)
@@ -152,7 +154,8 @@ def _queries(config: LocalizeConfig) -> tuple[list[QueryImage], str | None]:
             raise ConfigError("pass images or --scene, not both")
         if config.focal is not None or config.intrinsics is not None:
             raise ConfigError("--focal / --K are for loose images; a scene has its own intrinsics")
-        return scene_images(config.scene, config.split)
+        queries, name = scene_images(config.scene, config.split)
+        return queries[:: config.every], name
     if not config.images:
         raise ConfigError("nothing to localize: pass image files, folders or globs, or --scene")
     return loose_images(config.images, config.focal, config.intrinsics), None
@@ -161,6 +164,8 @@ def _queries(config: LocalizeConfig) -> tuple[list[QueryImage], str | None]:
 def _check_config(config: LocalizeConfig) -> None:
     if config.solver not in SOLVERS:
         raise ConfigError(f"unknown solver {config.solver!r}; choose one of {', '.join(SOLVERS)}")
+    if config.every < 1:
+        raise ConfigError(f"every must be at least 1, got {config.every}")
     if config.batch_size < 1:
         raise ConfigError(f"--batch-size must be at least 1, got {config.batch_size}")
     if Path(config.out).is_dir():

@@ -261,14 +261,29 @@ def build_config(
         from reloc_cli.training.checkpoint import stored_config
 
         base = stored_config(Path(out_dir)).to_dict()
-        base.update(recipe_overrides(recipe) if recipe else {})
+        base.update(_recipe_options(recipe, given) if recipe else given)
         if recipe:
             base["recipe"] = recipe
-        base.update(given, scene_path=str(scene_path), out_dir=str(out_dir), resume=True)
+        base.update(scene_path=str(scene_path), out_dir=str(out_dir), resume=True)
         return TrainConfig.from_dict(base)
     recipe = recipe or "paper"
-    options = {**recipe_overrides(recipe), **given}
+    options = _recipe_options(recipe, given)
     return TrainConfig(scene_path=Path(scene_path), out_dir=Path(out_dir), recipe=recipe, **options)
+
+
+def _recipe_options(recipe: str, given: dict[str, Any]) -> dict[str, Any]:
+    """The recipe's options overridden by the given ones."""
+    preset = recipe_overrides(recipe)
+    options = {**preset, **given}
+    if (
+        "iterations" in given
+        and "warm_iterations" not in given
+        and preset.get("warm_iterations", 0) > 0
+        and preset["warm_iterations"] == preset.get("iterations")
+    ):
+        # a recipe that warm-starts its whole run keeps doing so when the run is longer
+        options["warm_iterations"] = given["iterations"]
+    return options
 
 
 def config_changes(stored: TrainConfig, new: TrainConfig) -> list[str]:
