@@ -5,17 +5,23 @@ From the same random start (same seed, so the same initial weights):
 1. ``ang`` from scratch fits the pixel rays of the training views (predictions in
    front of the camera and within 10 px of their pixel, measured with the true
    poses), while ``rep`` from scratch does not.
-2. The 3D scene coordinate error against the true geometry: single-view losses
-   leave the depth along each ray free, and at this scale (a 108K-parameter net,
-   about a minute of CPU) ``ang`` alone lets it run away before several views pin
-   it (also seen in ../shared/docs/FIELD-NOTES.md: the median error of an ``ang``
-   run peaked at tens to hundreds of metres before falling). The multi-view term
-   fixes depth: ``ang+multi`` brings the median error well below its starting
-   value. The single-view runs' 3D errors are printed, not asserted.
+2. The 3D scene coordinate error against the true geometry. Single-view losses
+   leave the depth along each ray free; the paper credits the patch-based
+   predictions (a patch looks alike from nearby views) with pinning it. At this
+   scale (a 108K-parameter net, a minute of CPU) ``ang`` first lets the depth run
+   away (the median error rose from 2.7 m at the start to about 20 m in the first
+   steps, as in ../shared/docs/FIELD-NOTES.md), and then brings it down steadily
+   once the rays are fitted, while ``rep``'s error keeps growing: that trend is
+   asserted at 160x120, where the net's receptive field (about 80 px) is a patch
+   of the image rather than all of it. Getting below the starting error takes
+   longer than a test can run (docs/results.md measures it at demo scale).
+3. The multi-view term fixes depth directly: ``ang+multi`` brings the median error
+   well below its starting value.
 """
 
 from __future__ import annotations
 
+import itertools
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +31,7 @@ import torch
 from reloc_cli.data.images import load_rgb
 from reloc_cli.training.checkpoint import load_inference_model
 from reloc_cli.training.config import TrainConfig
-from reloc_cli.training.loop import train
+from reloc_cli.training.loop import SNAPSHOT_DIR, train
 from test_training_scene import BoxScene, build_box_scene, cell_world_points
 
 W, H = 48, 40
@@ -38,8 +44,11 @@ def wall(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
     return build_box_scene(folder, width=W, height=H, train_per_sequence=6, spread=1.0, facing=0.0)
 
 
-def evaluate(box: BoxScene, run: Path) -> tuple[float, float]:
-    """(valid share against the true rays, median 3D error in metres) on the training views."""
+def evaluate(box: BoxScene, run: Path, width: int = W, height: int = H) -> tuple[float, float]:
+    """(valid share against the true rays, median 3D error in metres) on the training views.
+
+    run: a run folder or a snapshot file; width x height: the images' size.
+    """
     frames = [box.scene.frames[int(f)] for f in box.scene.split_indices("train")]
     images = torch.stack(
         [torch.from_numpy(load_rgb(f.image_path)).permute(2, 0, 1) for f in frames]
@@ -47,9 +56,9 @@ def evaluate(box: BoxScene, run: Path) -> tuple[float, float]:
     model = load_inference_model(run, torch.device("cpu"))
     with torch.no_grad():
         pred = model.net(images.float() / 255).double().numpy()  # (F, 3, h, w)
-    truth = np.stack([cell_world_points(f, W, H) for f in frames])
+    truth = np.stack([cell_world_points(f, width, height) for f in frames])
     error_3d = float(np.median(np.linalg.norm(pred - truth, axis=1)))
-    r, c = np.mgrid[0 : H // 8, 0 : W // 8]
+    r, c = np.mgrid[0 : height // 8, 0 : width // 8]
     cell_px = np.stack([8 * c.ravel() + 3.5, 8 * r.ravel() + 3.5], 1)
     valid = []
     for f, frame in enumerate(frames):
@@ -61,14 +70,25 @@ def evaluate(box: BoxScene, run: Path) -> tuple[float, float]:
     return float(np.mean(valid)), error_3d
 
 
-def run(box: BoxScene, out: Path, loss: str, iterations: int) -> tuple[float, float]:
+def run(
+    box: BoxScene, out: Path, loss: str, iterations: int, height: int = H, snapshots: int = 1
+) -> tuple[float, float]:
+    """Train; return evaluate() of the end, keeping `snapshots` evenly spaced snapshots."""
     config = TrainConfig(
         scene_path=box.path, out_dir=out, loss=loss, arch="tiny", iterations=iterations,
-        image_height=H, lr=3e-4, batch_size=4, device="cpu", threads=2, seed=0,
-        log_every=iterations, checkpoint_every=iterations,
+        image_height=height, lr=3e-4, batch_size=4, device="cpu", threads=2, seed=0,
+        log_every=iterations // snapshots, checkpoint_every=iterations // snapshots,
+        keep_checkpoints=snapshots > 1,
     )  # fmt: skip
     train(config, progress=False)
-    return evaluate(box, out)
+    return evaluate(box, out, box.scene.frames[0].width, box.scene.frames[0].height)
+
+
+def error_curve(box: BoxScene, out: Path) -> list[float]:
+    """Median 3D error (m) of each kept snapshot, in training order."""
+    frame = box.scene.frames[0]
+    snapshots = sorted((out / SNAPSHOT_DIR).glob("iter-*.pt"))
+    return [evaluate(box, s, frame.width, frame.height)[1] for s in snapshots]
 
 
 @pytest.mark.slow
@@ -91,3 +111,20 @@ def test_multiview_term_recovers_the_scene_coordinates(wall: BoxScene, tmp_path:
     assert start_error > 1.5
     assert error < 0.4 * start_error
     assert valid > 0.7
+
+
+@pytest.mark.slow
+def test_ang_lowers_the_3d_error_as_it_trains_where_rep_raises_it(tmp_path: Path) -> None:
+    box = build_box_scene(
+        tmp_path / "wall", width=160, height=120, train_per_sequence=6, spread=1.0, facing=0.0
+    )
+    _, start = run(box, tmp_path / "start", "ang", 1, height=120)
+    run(box, tmp_path / "ang", "ang", 1000, height=120, snapshots=4)
+    run(box, tmp_path / "rep", "rep", 1000, height=120, snapshots=4)
+    ang, rep = error_curve(box, tmp_path / "ang"), error_curve(box, tmp_path / "rep")
+    print(f"median 3D error (m): start {start:.2f}")
+    print("ang at 250/500/750/1000 steps: " + ", ".join(f"{e:.2f}" for e in ang))
+    print("rep at 250/500/750/1000 steps: " + ", ".join(f"{e:.2f}" for e in rep))
+    assert all(b < a for a, b in itertools.pairwise(ang))  # falls at every snapshot
+    assert ang[-1] < 0.5 * ang[0]
+    assert rep[-1] > rep[0]  # rep from scratch drifts away instead
