@@ -1,0 +1,121 @@
+"""Recipe levers: the `fast` recipe with one option changed at a time, same steps, same seed.
+
+Each variant trains from random weights on the same prepared scene for
+--iterations steps, then the test split is localized (5cm/5° share, median pose
+errors) and the median scene-coordinate error of every 5th test frame is
+measured against the synthetic depth (measurement only). Runs already trained in
+--out are evaluated again, not retrained, so disjoint --variants can train side
+by side (one thread each) before one call prints the whole table.
+
+Usage: python benchmarks/recipe_levers.py --scene scene.h5 [--out levers/]
+       [--iterations 3000] [--variants base,photo,input-160x120,lambda-multi-20]
+       [--threads 1] [--markdown table.md]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from reloc_cli.evaluation.errors import frame_errors
+from reloc_cli.evaluation.scene_coords import scene_coordinate_errors
+from reloc_cli.evaluation.summary import Threshold, summarize
+from reloc_cli.localization.localize import LocalizeConfig, localize
+from reloc_cli.localization.pose_file import read_pose_file
+from reloc_cli.scene.io import load_scene
+from reloc_cli.training.checkpoint import load_inference_model
+from reloc_cli.training.config import build_config
+from reloc_cli.training.loop import train
+
+# name -> (what changes, options over the fast recipe)
+VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+    "base": ("the fast recipe as it is", {}),
+    "photo": ("+ the photometric term (ang+multi+photo, lambda 20)", {"loss": "ang+multi+photo"}),
+    "input-160x120": ("160x120 input: whole images instead of crops", {"image_height": 120}),
+    "lambda-multi-20": ("multi-view weight 20 instead of 60", {"lambda_multi": 20.0}),
+    "lambda-multi-180": ("multi-view weight 180 instead of 60", {"lambda_multi": 180.0}),
+    "lr-3e-4": ("lr 3e-4 instead of 1e-3", {"lr": 3e-4}),
+    "crops-2": ("two crops from each of the 4 frames per step", {"crops_per_frame": 2}),
+}
+FIVE = Threshold(0.05, 5.0, "5cm,5deg")
+
+
+def run_variant(args: argparse.Namespace, name: str) -> dict[str, Any]:
+    run = args.out / name
+    options = {"loss": "ang+multi", **VARIANTS[name][1]}
+    config = build_config(
+        args.scene, run, recipe="fast", iterations=args.iterations, seed=args.seed,
+        threads=args.threads, device="cpu", checkpoint_every=args.iterations, **options,
+    )  # fmt: skip
+    if not (run / "checkpoint.pt").exists():
+        train(config, progress=not args.quiet)
+    last = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
+    poses = run / "poses.txt"
+    localize(LocalizeConfig(model=run, out=poses, scene=args.scene, overwrite=True), False)
+    scene = load_scene(args.scene)
+    test = [scene.frames[i] for i in scene.split_indices("test")]
+    gt = {f.name: f.cam_from_world for f in test}
+    stats = summarize(frame_errors(read_pose_file(poses), gt, scene.name), [FIVE]).complete
+    model = load_inference_model(run, torch.device("cpu"))
+    coord = float(np.median(scene_coordinate_errors(model, test[::5], torch.device("cpu"))))
+    return {
+        "variant": name,
+        "change": VARIANTS[name][0],
+        "within_5": stats.within_pct(0),
+        "median_t_cm": 100 * stats.median_t_m,
+        "median_r_deg": stats.median_r_deg,
+        "coord_m": coord,
+        "train_s": float(last["wall_s"]),
+        "it_s": args.iterations / float(last["wall_s"]),
+    }
+
+
+def markdown(rows: list[dict[str, Any]], iterations: int, threads: int) -> str:
+    lines = [
+        f"| variant | what changes | 5cm/5° | median t / R | median coord err | "
+        f"training ({iterations} steps, {threads} thread(s)) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        pose = (
+            f"{r['median_t_cm']:.1f} cm / {r['median_r_deg']:.2f}°"
+            if np.isfinite(r["median_t_cm"])
+            else "—"
+        )
+        lines.append(
+            f"| {r['variant']} | {r['change']} | {r['within_5']:.1f}% | {pose} | "
+            f"{r['coord_m']:.3f} m | {r['train_s']:.0f} s ({r['it_s']:.1f} it/s) |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scene", type=Path, required=True)
+    parser.add_argument("--out", type=Path, default=Path("levers-out"))
+    parser.add_argument("--iterations", type=int, default=3000)
+    parser.add_argument("--variants", default=",".join(VARIANTS))
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--markdown", type=Path)
+    parser.add_argument("--quiet", action="store_true")
+    args = parser.parse_args()
+    names = args.variants.split(",")
+    unknown = [n for n in names if n not in VARIANTS]
+    if unknown:
+        raise SystemExit(f"error: unknown variant(s) {unknown}; choose from {', '.join(VARIANTS)}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    rows = [run_variant(args, name) for name in names]
+    text = markdown(rows, args.iterations, args.threads)
+    print(text)
+    if args.markdown:
+        args.markdown.write_text(text)
+
+
+if __name__ == "__main__":
+    main()
