@@ -520,3 +520,12 @@ def test_cumulative_share_never_reaches_failures():
     grid = np.array([0.0, 1.0, 2.0, 3.0, 100.0])
     share = cumulative_share(np.array([1.0, 3.0, math.inf]), grid)
     np.testing.assert_allclose(share, [0.0, 100 / 3, 100 / 3, 200 / 3, 200 / 3])
+
+
+def test_translation_cells_switch_units_at_the_extremes():
+    from reloc_cli.evaluation.render import format_cm
+
+    assert [format_cm(t) for t in (0.004, 0.02, 1.234, 9.99, 155.58)] == [
+        "0.4cm", "2cm", "123cm", "999cm", "155.6m",
+    ]  # fmt: skip
+    assert format_cm(float("inf")) == "inf"

@@ -2,7 +2,8 @@
 
 Table and markdown cells follow the paper's Table 1: ``95.1% (2cm, 0.6°)`` is
 the share of frames within 5cm/5° with the median translation error (whole
-centimetres, one decimal under 1 cm) and median rotation error (one decimal).
+centimetres, one decimal under 1 cm; metres from 10 m on, e.g. 155.6m, so a
+failed run reads as one) and median rotation error (one decimal).
 csv and json carry the unrounded numbers; an infinite median (more than half
 the frames failed) is ``inf`` in csv and ``null`` in json.
 """
@@ -29,6 +30,8 @@ def format_cm(t_m: float) -> str:
     if math.isinf(t_m):
         return "inf"
     cm = 100.0 * t_m
+    if t_m >= 10.0:
+        return f"{t_m:.1f}m"
     return f"{cm:.1f}cm" if cm < 1.0 else f"{cm:.0f}cm"
 
 
