@@ -20,15 +20,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import torch
 
-from reloc_cli.evaluation.errors import frame_errors
-from reloc_cli.evaluation.scene_coords import scene_coordinate_errors
-from reloc_cli.evaluation.summary import Threshold, summarize
-from reloc_cli.localization.localize import LocalizeConfig, localize
-from reloc_cli.localization.pose_file import read_pose_file
-from reloc_cli.scene.io import load_scene
-from reloc_cli.training.checkpoint import load_inference_model
+from reloc_cli.evaluation.scoring import score_test_split
 from reloc_cli.training.config import build_config
 from reloc_cli.training.loop import train
 
@@ -42,7 +35,6 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "lr-3e-4": ("lr 3e-4 instead of 1e-3", {"lr": 3e-4}),
     "crops-2": ("two crops from each of the 4 frames per step", {"crops_per_frame": 2}),
 }
-FIVE = Threshold(0.05, 5.0, "5cm,5deg")
 
 
 def run_variant(args: argparse.Namespace, name: str) -> dict[str, Any]:
@@ -55,21 +47,14 @@ def run_variant(args: argparse.Namespace, name: str) -> dict[str, Any]:
     if not (run / "checkpoint.pt").exists():
         train(config, progress=not args.quiet)
     last = json.loads((run / "metrics.jsonl").read_text().splitlines()[-1])
-    poses = run / "poses.txt"
-    localize(LocalizeConfig(model=run, out=poses, scene=args.scene, overwrite=True), False)
-    scene = load_scene(args.scene)
-    test = [scene.frames[i] for i in scene.split_indices("test")]
-    gt = {f.name: f.cam_from_world for f in test}
-    stats = summarize(frame_errors(read_pose_file(poses), gt, scene.name), [FIVE]).complete
-    model = load_inference_model(run, torch.device("cpu"))
-    coord = float(np.median(scene_coordinate_errors(model, test[::5], torch.device("cpu"))))
+    score = score_test_split(run, args.scene, run / "poses.txt")
     return {
         "variant": name,
         "change": VARIANTS[name][0],
-        "within_5": stats.within_pct(0),
-        "median_t_cm": 100 * stats.median_t_m,
-        "median_r_deg": stats.median_r_deg,
-        "coord_m": coord,
+        "within_5": score.within_5_pct,
+        "median_t_cm": 100 * score.median_t_m,
+        "median_r_deg": score.median_r_deg,
+        "coord_m": score.median_coord_m,
         "train_s": float(last["wall_s"]),
         "it_s": args.iterations / float(last["wall_s"]),
     }

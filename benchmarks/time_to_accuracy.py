@@ -26,20 +26,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from reloc_cli.demo_scene import demo_scene
-from reloc_cli.evaluation.errors import frame_errors
-from reloc_cli.evaluation.scene_coords import scene_coordinate_errors
-from reloc_cli.evaluation.summary import Threshold, summarize
-from reloc_cli.localization.localize import LocalizeConfig, localize
-from reloc_cli.localization.pose_file import read_pose_file
-from reloc_cli.scene.io import load_scene
-from reloc_cli.training.checkpoint import load_inference_model
+from reloc_cli.evaluation.scoring import score_test_split
 from reloc_cli.training.config import build_config
 from reloc_cli.training.loop import SNAPSHOT_DIR, train
-
-FIVE = Threshold(0.05, 5.0, "5cm,5deg")
 
 
 @dataclass(frozen=True)
@@ -69,21 +60,6 @@ def per_recipe(spec: str, recipe: str) -> int:
     return int(values[recipe])
 
 
-def evaluate(
-    scene_path: Path, snapshot: Path, work: Path, stride: int
-) -> tuple[int, float, float, float, float]:
-    scene = load_scene(scene_path)
-    test = [scene.frames[i] for i in scene.split_indices("test")][::stride]
-    out = work / f"{snapshot.stem}.txt"
-    config = LocalizeConfig(model=snapshot, out=out, scene=scene_path, overwrite=True, every=stride)
-    localize(config, False)
-    gt = {f.name: f.cam_from_world for f in test}
-    stats = summarize(frame_errors(read_pose_file(out), gt, scene.name), [FIVE]).complete
-    model = load_inference_model(snapshot, torch.device("cpu"))
-    coord = float(np.median(scene_coordinate_errors(model, test[::5], torch.device("cpu"))))
-    return len(test), stats.within_pct(0) / 100.0, stats.median_t_m, stats.median_r_deg, coord
-
-
 def run_recipe(args: argparse.Namespace, scene: Path, recipe: str) -> list[Point]:
     run = args.out / f"run-{recipe}"
     config = build_config(
@@ -109,8 +85,16 @@ def run_recipe(args: argparse.Namespace, scene: Path, recipe: str) -> list[Point
             continue
         snap = eligible[-1]
         stride = per_recipe(args.test_stride, recipe)
-        frames, within, t, r, coord = evaluate(scene, snap, run / "eval", stride)
-        points.append(Point(recipe, minutes, int(snap.stem[5:]), frames, within, t, r, coord))
+        sc = score_test_split(snap, scene, run / "eval" / f"{snap.stem}.txt", every=stride)
+        within, t, r, coord = (
+            sc.within_5_pct / 100,
+            sc.median_t_m,
+            sc.median_r_deg,
+            sc.median_coord_m,
+        )
+        points.append(
+            Point(recipe, minutes, int(snap.stem[5:]), sc.test_frames, within, t, r, coord)
+        )
         print(
             f"{recipe:6s} {minutes:5.1f} min  iter {points[-1].iteration:6d}  "
             f"5cm/5°: {within:6.1%}  t {t * 100:7.1f} cm  R {r:6.2f}°  coord {coord:.3f} m"

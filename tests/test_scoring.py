@@ -1,0 +1,27 @@
+"""score_test_split: localize a split and score it (the benchmarks' shared helper)."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from reloc_cli.evaluation.scoring import score_test_split
+from reloc_cli.localization.pose_file import read_pose_file
+from reloc_cli.training.config import TrainConfig
+from reloc_cli.training.loop import train
+from test_training_scene import build_box_scene
+
+
+def test_scores_every_kth_test_frame(tmp_path: Path) -> None:
+    box = build_box_scene(tmp_path / "box", width=48, height=40, test_frames=3)
+    run = tmp_path / "run"
+    config = TrainConfig(
+        scene_path=box.path, out_dir=run, loss="ang", arch="tiny", iterations=1,
+        image_height=40, device="cpu", threads=1, log_every=1, checkpoint_every=1,
+    )  # fmt: skip
+    train(config, progress=False)
+    score = score_test_split(run, box.path, tmp_path / "poses.txt", every=2)
+    assert score.test_frames == 2  # frames 0 and 2 of 3
+    assert len(read_pose_file(tmp_path / "poses.txt")) == 2
+    assert 0.0 <= score.within_5_pct <= 100.0
+    assert math.isnan(score.median_coord_m)  # the box scene has no depth files
