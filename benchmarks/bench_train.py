@@ -9,12 +9,13 @@ under 15%.
 
 Usage: python benchmarks/bench_train.py [--steps 3] [--loss ang+multi]
        [--archs dsacpp,dsacstar,half,tiny] [--sizes 640x480,320x240] [--threads 2]
-       [--batch-size 1] [--crop-size 160x120 --crops-per-frame 1]
+       [--batch-size 1] [--crop-size 160x120 --crops-per-frame 1] [--precisions fp32,bf16]
 """
 
 from __future__ import annotations
 
 import argparse
+import itertools
 import tempfile
 import time
 from pathlib import Path
@@ -119,6 +120,7 @@ def main() -> None:
     parser.add_argument("--batch-size", type=int, default=1, help="frames per step")
     parser.add_argument("--crop-size", default=None, help="WxH crops, e.g. 160x120")
     parser.add_argument("--crops-per-frame", type=int, default=1)
+    parser.add_argument("--precisions", default="fp32", help="comma list of fp32, bf16, auto")
     args = parser.parse_args()
     crop = tuple(int(v) for v in args.crop_size.split("x")) if args.crop_size else None
     options = {
@@ -131,17 +133,21 @@ def main() -> None:
         f"loss {args.loss}, batch {args.batch_size}, crops {args.crop_size or 'none'} x "
         f"{args.crops_per_frame}, {args.steps} timed steps, torch threads {threads}"
     )
-    header = f"{'arch':9} {'size':8} {'it/s':>7} {'s/step':>7} {'outside':>8}  " + " ".join(
-        f"{p:>9}" for p in PARTS
+    header = (
+        f"{'arch':9} {'size':8} {'prec':5} {'it/s':>7} {'s/step':>7} {'outside':>8}  "
+        + " ".join(f"{p:>9}" for p in PARTS)
     )
     print(header)
     for size in args.sizes.split(","):
         width, height = (int(v) for v in size.split("x"))
-        for arch in args.archs.split(","):
-            r = bench(arch, width, height, args.loss, args.steps, args.threads, **options)
+        for arch, precision in itertools.product(args.archs.split(","), args.precisions.split(",")):
+            r = bench(
+                arch, width, height, args.loss, args.steps, args.threads,
+                precision=precision, **options,
+            )  # fmt: skip
             parts = " ".join(f"{1000 * r[p]:8.1f}ms" for p in PARTS)
             print(
-                f"{arch:9} {size:8} {r['it_s']:7.2f} {r['step_s']:7.3f} {100 * r['outside']:7.1f}%  {parts}",
+                f"{arch:9} {size:8} {precision:5} {r['it_s']:7.2f} {r['step_s']:7.3f} {100 * r['outside']:7.1f}%  {parts}",
                 flush=True,
             )
 

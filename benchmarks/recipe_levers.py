@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -26,7 +27,7 @@ from reloc_cli.training.config import build_config
 from reloc_cli.training.loop import train
 
 # name -> (what changes, options over the fast recipe)
-VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
+VARIANTS: dict[str, tuple[str, dict[str, Any] | Callable[[int], dict[str, Any]]]] = {
     "base": ("the fast recipe as it is", {}),
     "photo": ("+ the photometric term (ang+multi+photo, lambda 20)", {"loss": "ang+multi+photo"}),
     "input-160x120": ("160x120 input: whole images instead of crops", {"image_height": 120}),
@@ -34,12 +35,33 @@ VARIANTS: dict[str, tuple[str, dict[str, Any]]] = {
     "lambda-multi-180": ("multi-view weight 180 instead of 60", {"lambda_multi": 180.0}),
     "lr-3e-4": ("lr 3e-4 instead of 1e-3", {"lr": 3e-4}),
     "crops-2": ("two crops from each of the 4 frames per step", {"crops_per_frame": 2}),
+    "bf16": ("network forward/backward in bfloat16 (--precision bf16)", {"precision": "bf16"}),
+    # how a step's pixels are drawn: about the same pixels per step, from more or fewer frames
+    "frames-8-small": (
+        "8 frames of 112x88 crops per step instead of 4 of 160x120",
+        {"batch_size": 8, "crop_size": (112, 88)},
+    ),
+    "frames-2-large": (
+        "2 frames of 224x168 crops per step instead of 4 of 160x120",
+        {"batch_size": 2, "crop_size": (224, 168)},
+    ),
+    # one-cycle: a long linear ramp to a higher peak, then the cosine decay
+    "one-cycle": (
+        "one-cycle: warm-up over 30% of the steps to lr 2e-3, then cosine",
+        lambda iterations: {"lr": 2e-3, "warmup_iterations": round(0.3 * iterations)},
+    ),
 }
+
+
+def variant_options(name: str, iterations: int) -> dict[str, Any]:
+    """The options a variant sets over the fast recipe, for a run of ``iterations``."""
+    options = VARIANTS[name][1]
+    return options(iterations) if callable(options) else dict(options)
 
 
 def run_variant(args: argparse.Namespace, name: str) -> dict[str, Any]:
     run = args.out / name
-    options = {"loss": "ang+multi", **VARIANTS[name][1]}
+    options = {"loss": "ang+multi", **variant_options(name, args.iterations)}
     config = build_config(
         args.scene, run, recipe="fast", iterations=args.iterations, seed=args.seed,
         threads=args.threads, device="cpu", checkpoint_every=args.iterations, **options,

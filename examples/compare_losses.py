@@ -15,7 +15,8 @@ with disjoint --losses can train side by side before one call writes the page.
 
 Usage: python examples/compare_losses.py [--out cmp-out] [--scene scene.h5]
        [--iterations 1500] [--losses rep,rep+init,ang,ang+multi,ang+photo]
-       [--results cmp-out/results.md] [--threads 2] [--seed 0]
+       [--results cmp-out/results.md] [--threads 2] [--seed 0] [--lr 3e-4]
+       [--image-height 120]
 """
 
 from __future__ import annotations
@@ -61,6 +62,8 @@ def train_and_localize(args: argparse.Namespace, scene: Path, loss: str) -> tupl
         threads=args.threads,
         device="cpu",
         arch=args.arch,
+        lr=args.lr,
+        image_height=args.image_height,
         log_every=max(1, args.iterations // 30),
         checkpoint_every=max(1, args.iterations // SNAPSHOTS),
         keep_checkpoints=True,
@@ -101,7 +104,7 @@ def start_error(args: argparse.Namespace, scene: Path) -> float | None:
     config = build_config(
         scene, run, recipe="fast", loss="ang", iterations=1, warm_iterations=0,
         seed=args.seed, threads=args.threads, device="cpu", arch=args.arch,
-        checkpoint_every=1, keep_checkpoints=True,
+        image_height=args.image_height, checkpoint_every=1, keep_checkpoints=True,
     )  # fmt: skip
     if not (run / "checkpoint.pt").exists():
         train(config, progress=False)
@@ -141,6 +144,10 @@ def main() -> None:
     parser.add_argument("--scene", type=Path)
     parser.add_argument("--iterations", type=int, default=1500)
     parser.add_argument("--arch", default="half")
+    parser.add_argument("--lr", type=float, help="peak learning rate (default: the fast recipe's)")
+    parser.add_argument(
+        "--image-height", type=int, help="network input height (default: the fast recipe's)"
+    )
     parser.add_argument("--losses", default="rep,rep+init,ang,ang+multi,ang+photo")
     parser.add_argument("--results", type=Path)
     parser.add_argument("--threads", type=int, default=2)
@@ -177,12 +184,17 @@ def main() -> None:
         if errors[loss]
     ]
     total = time.perf_counter() - t_start
+    changed = [
+        f"lr {args.lr:g}" if args.lr else "",
+        f"input height {args.image_height}" if args.image_height else "",
+    ]
+    overrides = " (but " + ", ".join(c for c in changed if c) + ")" if any(changed) else ""
     text = "\n".join(
         [
             "## Loss variants side by side",
             "",
             f"Scene `{scene}`; network `{args.arch}`, the fast recipe's input, crops and "
-            f"optimiser without the warm start, {args.iterations} iterations each, seed "
+            f"optimiser without the warm start{overrides}, {args.iterations} iterations each, seed "
             f"{args.seed}; `rep+init` spends a third of them on constant-depth targets.",
             f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__},"
             f" {args.threads} threads. This call took {total / 60:.1f} min; training time per "

@@ -115,3 +115,18 @@ def test_gradients_reach_every_parameter():
     for name, p in net.named_parameters():
         assert p.grad is not None and torch.isfinite(p.grad).all(), name
         assert p.grad.abs().sum() > 0, name
+
+
+@pytest.mark.parametrize("arch", ["tiny", "half"])
+def test_last_layer_stays_float32_under_a_bfloat16_autocast(arch):
+    net = build_network(arch, output_offset_3=(2.0, -1.0, 0.5), generator=0)
+    x = image(48, 64)
+    with torch.no_grad():
+        full = net(x)
+        with torch.autocast("cpu", dtype=torch.bfloat16):
+            mixed = net(x)
+            head_out = net.body.head(torch.rand(1, net.body.head.in_channels, 2, 2))
+    assert mixed.dtype == torch.float32 and head_out.dtype == torch.float32
+    # the body ran in bfloat16 (the result differs) but within its precision
+    assert not torch.equal(mixed, full)
+    assert torch.allclose(mixed, full, atol=0.05)

@@ -302,3 +302,46 @@ def test_warm_start_stage_snapshots_and_time_limit(box: BoxScene, tmp_path: Path
     )
     assert 1 <= limited.iteration < 100_000
     assert limited.checkpoint_iteration == limited.iteration
+
+
+def test_bfloat16_run_learns_and_resumes_exactly(
+    box: BoxScene, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    kw = {"loss": "ang+multi", "precision": "bf16", "iterations": 60, "log_every": 20}
+    result = train(tiny(box, tmp_path / "bf16", **kw), progress=False)
+    assert result.precision == "bf16"
+    losses = [r["loss"] for r in read_metrics(tmp_path / "bf16" / "metrics.jsonl")]
+    assert losses[-1] < 0.9 * losses[0], losses
+    fp32 = train(tiny(box, tmp_path / "fp32", **{**kw, "precision": "fp32"}), progress=False)
+    assert fp32.precision == "fp32"
+    assert not torch.equal(
+        weights(tmp_path / "bf16")["body.head.weight"],
+        weights(tmp_path / "fp32")["body.head.weight"],
+    )
+
+    # resume is exact in bfloat16 as well
+    def interrupt(n: int, loss: torch.Tensor) -> torch.Tensor:
+        if n == 31:
+            raise KeyboardInterrupt
+        return loss
+
+    hook = LossHook(monkeypatch, interrupt)
+    assert train(tiny(box, tmp_path / "split", **kw), progress=False).interrupted
+    hook.on_call = lambda n, loss: loss
+    train(tiny(box, tmp_path / "split", resume=True, **kw), progress=False)
+    assert_same_weights(weights(tmp_path / "bf16"), weights(tmp_path / "split"))
+
+
+def test_precision_auto_follows_the_hardware(monkeypatch: pytest.MonkeyPatch) -> None:
+    from reloc_cli import devices
+
+    cpu = torch.device("cpu")
+    monkeypatch.setattr(devices, "has_fast_bfloat16", lambda device: True)
+    assert devices.resolve_precision("auto", cpu) == "bf16"
+    monkeypatch.setattr(devices, "has_fast_bfloat16", lambda device: False)
+    assert devices.resolve_precision("auto", cpu) == "fp32"
+    assert devices.resolve_precision("bf16", cpu) == "bf16"  # asked for: honoured
+    with pytest.raises(ConfigError, match="precision"):
+        devices.resolve_precision("fp16", cpu)
+    with pytest.raises(ConfigError, match="--precision must be one of auto, fp32, bf16"):
+        TrainConfig(scene_path=Path("s.h5"), out_dir=Path("r"), precision="fp16")

@@ -10,6 +10,7 @@ if TYPE_CHECKING:
     import torch
 
 DEVICE_CHOICES = ("auto", "cpu", "cuda")
+PRECISION_CHOICES = ("auto", "fp32", "bf16")
 
 
 def resolve_device(name: str) -> torch.device:
@@ -25,3 +26,28 @@ def resolve_device(name: str) -> torch.device:
     if name == "cpu":
         return torch.device("cpu")
     raise ConfigError(f"unknown device {name!r}; choose one of {', '.join(DEVICE_CHOICES)}")
+
+
+def has_fast_bfloat16(device: torch.device) -> bool:
+    """Whether bfloat16 matmuls and convolutions run natively on ``device``.
+
+    CPUs need AVX512-BF16 or AMX (oneDNN emulates bfloat16 elsewhere, slower than
+    float32); GPUs need compute capability 8.0 or higher (tensor cores).
+    """
+    import torch
+
+    if device.type == "cuda":
+        return bool(torch.cuda.is_bf16_supported(including_emulation=False))
+    if device.type == "cpu":
+        probes = ("_is_avx512_bf16_supported", "_is_amx_tile_supported")
+        return any(bool(getattr(torch.cpu, name, lambda: False)()) for name in probes)
+    return False
+
+
+def resolve_precision(name: str, device: torch.device) -> str:
+    """'auto' is bf16 where ``has_fast_bfloat16(device)``, else fp32; others pass through."""
+    if name == "auto":
+        return "bf16" if has_fast_bfloat16(device) else "fp32"
+    if name in ("fp32", "bf16"):
+        return name
+    raise ConfigError(f"unknown precision {name!r}; choose one of {', '.join(PRECISION_CHOICES)}")

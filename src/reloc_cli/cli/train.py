@@ -148,6 +148,15 @@ def register(app: typer.Typer) -> None:
             float | None,
             typer.Option("--output-scale", help="Metres per raw network output unit. (default: 1)"),
         ] = None,
+        precision: Annotated[
+            str | None,
+            typer.Option(
+                "--precision",
+                help="fp32; bf16: network forward/backward under a bfloat16 autocast "
+                "(weights, last layer and losses float32); auto: bf16 where the CPU "
+                "(AVX512-BF16, AMX) or GPU runs it natively. (paper: fp32)",
+            ),
+        ] = None,
         recipe: Annotated[
             str | None,
             typer.Option(
@@ -200,6 +209,7 @@ def register(app: typer.Typer) -> None:
             keep_checkpoints=keep_checkpoints or None,
             max_minutes=max_minutes,
             output_scale=output_scale,
+            precision=precision,
             device=device,
             seed=seed,
             threads=threads,
@@ -240,7 +250,7 @@ def summary_table(result: TrainResult) -> Table:
     rows = [
         ("run folder", str(result.run_dir)),
         ("loss / recipe", f"{c.loss} / {c.recipe}"),
-        ("network", f"{c.arch} ({result.num_parameters:,} parameters)"),
+        ("network", f"{c.arch} ({result.num_parameters:,} parameters, {result.precision})"),
         ("input", f"{w}x{h}" + ("" if (sw, sh) == (w, h) else f", crops {sw}x{sh}")),
         ("training frames", frames),
         ("iterations", f"{result.iteration:,} / {c.iterations:,}"),

@@ -13,6 +13,9 @@ of 8, to world scene coordinates in metres, (B, 3, H/8, W/8): output cell
   ``output_scale`` (a buffer, metres per raw unit, default 1) sets how fast
   Adam moves predictions in metres; 1 suits rooms, a larger value larger scenes.
   Both buffers travel in the state dict, so a checkpoint restores them.
+- Mixed precision: the last layer (``head``, a ``Float32Conv2d``) always computes
+  in float32, also under a bfloat16 autocast (``--precision bf16``): bfloat16's
+  8-bit mantissa would round a coordinate of a few metres to about 1 cm.
 - Initialisation is deterministic: He-normal weights for the ReLU layers, a
   0.1/sqrt(fan_in) normal for the last layer, zero biases, all drawn from one
   torch.Generator (seed 0 when none is given). The global RNG is not touched.
@@ -38,6 +41,17 @@ HEAD_INIT_GAIN = 0.1
 in a small from-scratch ang run on a textured plane)."""
 
 
+class Float32Conv2d(nn.Conv2d):
+    """A Conv2d that runs in float32 even inside an autocast region (the output layer)."""
+
+    def forward(self, x: Tensor) -> Tensor:
+        kind = x.device.type
+        if kind in ("cpu", "cuda") and torch.is_autocast_enabled(kind):
+            with torch.autocast(device_type=kind, enabled=False):
+                return super().forward(x.float())
+        return super().forward(x)
+
+
 class LessMoreBody(nn.Module):
     """DSAC++'s FCN ("LessMore", vislearn/LessMore train_obj.lua), layer for layer.
 
@@ -53,7 +67,7 @@ class LessMoreBody(nn.Module):
         self.convs = nn.ModuleList(nn.Conv2d(i, o, 3, s, 1, device="meta") for i, o, s in spec)
         self.fc1 = nn.Conv2d(512, 4096, 1, device="meta")
         self.fc2 = nn.Conv2d(4096, 4096, 1, device="meta")
-        self.head = nn.Conv2d(4096, 3, 1, device="meta")
+        self.head = Float32Conv2d(4096, 3, 1, device="meta")
 
     def forward(self, x: Tensor) -> Tensor:
         for conv in self.convs:
@@ -86,7 +100,7 @@ class ResidualBody(nn.Module):
         self.res2_skip = conv(c4, c5, 1)
         self.res3 = nn.ModuleList([conv(c5, c5, 1), conv(c5, c5, 1), conv(c5, c5, 1)])
         self.fc = nn.ModuleList([conv(c5, c5, 1), conv(c5, c5, 1)])
-        self.head = nn.Conv2d(c5, 3, 1, device="meta")
+        self.head = Float32Conv2d(c5, 3, 1, device="meta")
 
     @staticmethod
     def _chain(layers: nn.ModuleList, x: Tensor) -> Tensor:

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from reloc_cli.devices import PRECISION_CHOICES
 from reloc_cli.errors import ConfigError
 
 RECIPES = ("paper", "fast")
@@ -70,6 +71,11 @@ class TrainConfig:
         lambda_tri (pixels per metre) times the mean 3D distance between the
         predictions at keypoints and their points triangulated by `prepare`
         (ignored for losses without +multi, which have no co-visibility).
+    precision: ``fp32``; ``bf16``: the network's forward and backward under a
+        bfloat16 autocast (weights, optimiser, last layer and losses stay float32),
+        1.7x faster steps on a CPU with AVX512-BF16 (docs/results.md) and what
+        tensor cores want on a GPU; ``auto``: bf16 where the device runs it
+        natively, else fp32 (``devices.resolve_precision``).
     output_scale: metres per raw network output unit (``build_network``); 1 suits
         rooms, larger outdoor scenes may want 10.
     device: ``auto``, ``cpu`` or ``cuda``.
@@ -110,6 +116,7 @@ class TrainConfig:
     warm_iterations: int = 0
     lambda_tri: float = 1000.0
     output_scale: float = 1.0
+    precision: str = "fp32"
     device: str = "auto"
     seed: int = 0
     threads: int | None = None
@@ -203,6 +210,10 @@ def validate(c: TrainConfig) -> None:
     _require(c.max_minutes is None or c.max_minutes > 0, "--max-minutes must be positive")
     _require(c.warm_iterations >= 0, "--warm-iterations must be >= 0")
     _require(c.output_scale > 0, f"--output-scale must be positive, got {c.output_scale}")
+    _require(
+        c.precision in PRECISION_CHOICES,
+        f"--precision must be one of {', '.join(PRECISION_CHOICES)}, got {c.precision!r}",
+    )
     _require(c.threads is None or c.threads >= 1, f"--threads must be at least 1, got {c.threads}")
     _require(c.log_every >= 1, "--log-every must be at least 1")
     _require(c.checkpoint_every >= 1, "--checkpoint-every must be at least 1")
@@ -217,15 +228,16 @@ def validate(c: TrainConfig) -> None:
 _FAST: dict[str, Any] = {
     "arch": "half",
     "image_height": 240,
-    "iterations": 7000,
+    "iterations": 9000,
     "lr": 1e-3,
     "warmup_iterations": 200,
     "lr_schedule": "cosine",
     "batch_size": 4,
     "crop_size": (160, 120),
     "crops_per_frame": 1,
-    "warm_iterations": 7000,
+    "warm_iterations": 9000,
     "lambda_tri": 10000.0,
+    "precision": "auto",
     "checkpoint_every": 1000,
     "log_every": 50,
 }

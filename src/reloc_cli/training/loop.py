@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from reloc_cli.atomic import atomic_path
-from reloc_cli.devices import resolve_device
+from reloc_cli.devices import resolve_device, resolve_precision
 from reloc_cli.errors import CheckpointError, ConfigError, TrainingDiverged
 from reloc_cli.losses.combined import LossOptions, compute_loss
 from reloc_cli.losses.spec import LossSpec, parse_loss_spec
@@ -58,6 +58,7 @@ class TrainResult:
     """What a call to train() did.
 
     iteration: steps completed in total (a resumed run counts the earlier ones);
+    precision: the resolved --precision (fp32 or bf16);
     steps_this_run: steps taken by this call; wall_s / iterations_per_s: this call's
     training time (preloading excluded); final_metrics: means over the last log
     window; interrupted: stopped by Ctrl-C (a checkpoint was written).
@@ -71,6 +72,7 @@ class TrainResult:
     iterations_per_s: float
     final_metrics: dict[str, float]
     num_parameters: int
+    precision: str
     image_size: tuple[int, int]
     sample_size: tuple[int, int]
     num_train_frames: int
@@ -92,6 +94,7 @@ class TrainingRun:
     sampler: FrameSampler
     meta: ckpt.RunMetadata
     loss_options: LossOptions
+    precision: str = "fp32"  # config.precision resolved for the device: fp32 or bf16
     iteration: int = 0
     last_checkpoint: int | None = None
     stepping: bool = False  # inside optimizer.step: the weights are half updated
@@ -185,7 +188,8 @@ def setup_run(config: TrainConfig, progress: TrainProgress | None = None) -> Tra
         init_depth=config.init_depth,
         lambda_tri=config.lambda_tri,
     )
-    run = TrainingRun(config, spec, device, net, optimizer, sampler, meta, loss_options)
+    precision = resolve_precision(config.precision, device)
+    run = TrainingRun(config, spec, device, net, optimizer, sampler, meta, loss_options, precision)
     if config.resume:
         _restore(run)
     return run
@@ -233,7 +237,12 @@ def train_step(run: TrainingRun, timings: dict[str, float] | None = None) -> dic
     stage = run.stage(it)
     batch = run.sampler.sample()
     clock.lap("sample")
-    pred_world_B3hw = run.net(batch.image_B3HW)
+    with torch.autocast(
+        device_type=run.device.type,
+        dtype=torch.bfloat16,
+        enabled=run.precision == "bf16",
+    ):
+        pred_world_B3hw = run.net(batch.image_B3HW)  # float32: the head opts out of autocast
     clock.lap("forward")
     loss, metrics = compute_loss(run.spec, pred_world_B3hw, batch, run.loss_options, stage=stage)
     clock.lap("loss")
@@ -374,6 +383,7 @@ def _loop(run: TrainingRun, bar: TrainProgress) -> TrainResult:
         iterations_per_s=steps / wall if wall > 0 else 0.0,
         final_metrics=last_means,
         num_parameters=count_parameters(run.net),
+        precision=run.precision,
         image_size=(run.sampler.width, run.sampler.height),
         sample_size=run.sampler.sample_size,
         num_train_frames=len(run.sampler.train_index),
