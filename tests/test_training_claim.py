@@ -8,20 +8,20 @@ From the same random start (same seed, so the same initial weights):
 2. The 3D scene coordinate error against the true geometry. Single-view losses
    leave the depth along each ray free; the paper credits the patch-based
    predictions (a patch looks alike from nearby views) with pinning it. At this
-   scale (a 108K-parameter net, a minute of CPU) ``ang`` first lets the depth run
-   away (the median error rose from 2.7 m at the start to about 20 m in the first
-   steps, as in ../shared/docs/FIELD-NOTES.md), and then brings it down steadily
-   once the rays are fitted, while ``rep``'s error keeps growing: that trend is
-   asserted at 160x120, where the net's receptive field (about 80 px) is a patch
-   of the image rather than all of it. Getting below the starting error takes
-   longer than a test can run (docs/results.md measures it at demo scale).
+   scale (a 108K-parameter net, under a minute of CPU) ``ang`` first lets the
+   depth run away (the median error rose from 2.7 m at the start to about 10 m
+   in the first 500 steps, as in ../shared/docs/FIELD-NOTES.md), then brings it
+   down once the rays are fitted, to below the starting error, while ``rep``'s
+   error keeps growing. This is asserted at 160x120, where the net's receptive
+   field (about 80 px) is a patch of the image rather than all of it, over 4000
+   steps. (At lr 1e-3 ``ang`` gets there sooner, but ``rep`` then converged too
+   in one of two runs: from scratch it is erratic rather than always failing.)
 3. The multi-view term fixes depth directly: ``ang+multi`` brings the median error
    well below its starting value.
 """
 
 from __future__ import annotations
 
-import itertools
 from pathlib import Path
 
 import numpy as np
@@ -71,12 +71,18 @@ def evaluate(box: BoxScene, run: Path, width: int = W, height: int = H) -> tuple
 
 
 def run(
-    box: BoxScene, out: Path, loss: str, iterations: int, height: int = H, snapshots: int = 1
+    box: BoxScene,
+    out: Path,
+    loss: str,
+    iterations: int,
+    height: int = H,
+    snapshots: int = 1,
+    lr: float = 3e-4,
 ) -> tuple[float, float]:
     """Train; return evaluate() of the end, keeping `snapshots` evenly spaced snapshots."""
     config = TrainConfig(
         scene_path=box.path, out_dir=out, loss=loss, arch="tiny", iterations=iterations,
-        image_height=height, lr=3e-4, batch_size=4, device="cpu", threads=2, seed=0,
+        image_height=height, lr=lr, batch_size=4, device="cpu", threads=2, seed=0,
         log_every=iterations // snapshots, checkpoint_every=iterations // snapshots,
         keep_checkpoints=snapshots > 1,
     )  # fmt: skip
@@ -114,17 +120,18 @@ def test_multiview_term_recovers_the_scene_coordinates(wall: BoxScene, tmp_path:
 
 
 @pytest.mark.slow
-def test_ang_lowers_the_3d_error_as_it_trains_where_rep_raises_it(tmp_path: Path) -> None:
+def test_ang_brings_the_3d_error_below_its_start_where_rep_raises_it(tmp_path: Path) -> None:
     box = build_box_scene(
         tmp_path / "wall", width=160, height=120, train_per_sequence=6, spread=1.0, facing=0.0
     )
     _, start = run(box, tmp_path / "start", "ang", 1, height=120)
-    run(box, tmp_path / "ang", "ang", 1000, height=120, snapshots=4)
-    run(box, tmp_path / "rep", "rep", 1000, height=120, snapshots=4)
+    run(box, tmp_path / "ang", "ang", 4000, height=120, snapshots=4)
+    run(box, tmp_path / "rep", "rep", 4000, height=120, snapshots=4)
     ang, rep = error_curve(box, tmp_path / "ang"), error_curve(box, tmp_path / "rep")
     print(f"median 3D error (m): start {start:.2f}")
-    print("ang at 250/500/750/1000 steps: " + ", ".join(f"{e:.2f}" for e in ang))
-    print("rep at 250/500/750/1000 steps: " + ", ".join(f"{e:.2f}" for e in rep))
-    assert all(b < a for a, b in itertools.pairwise(ang))  # falls at every snapshot
-    assert ang[-1] < 0.5 * ang[0]
-    assert rep[-1] > rep[0]  # rep from scratch drifts away instead
+    print("ang at 1000/2000/3000/4000 steps: " + ", ".join(f"{e:.2f}" for e in ang))
+    print("rep at 1000/2000/3000/4000 steps: " + ", ".join(f"{e:.2f}" for e in rep))
+    # measured (2 threads): start 2.70; ang 4.09, 2.28, 1.94, 1.88; rep 13.3, 16.4, 18.3, 18.7
+    assert ang[-1] < 0.85 * start  # below the random start's error
+    assert ang[-1] < 0.5 * ang[0]  # after the early run-away, it falls
+    assert rep[-1] > 2 * start and rep[-1] > rep[0]  # rep from scratch drifts away instead
