@@ -10,6 +10,7 @@ under 15%.
 Usage: python benchmarks/bench_train.py [--steps 3] [--loss ang+multi]
        [--archs dsacpp,dsacstar,half,tiny] [--sizes 640x480,320x240] [--threads 2]
        [--batch-size 1] [--crop-size 160x120 --crops-per-frame 1] [--precisions fp32,bf16]
+       [--device cuda]
 """
 
 from __future__ import annotations
@@ -72,7 +73,14 @@ def random_scene(
 
 
 def bench(
-    arch: str, width: int, height: int, loss: str, steps: int, threads: int | None, **options: Any
+    arch: str,
+    width: int,
+    height: int,
+    loss: str,
+    steps: int,
+    threads: int | None,
+    device: str = "cpu",
+    **options: Any,
 ) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         scene_path = random_scene(Path(tmp), width, height)
@@ -83,7 +91,7 @@ def bench(
             arch=arch,
             image_height=height,
             iterations=steps + 2,
-            device="cpu",
+            device=device,
             threads=threads,
             **options,
         )
@@ -121,6 +129,7 @@ def main() -> None:
     parser.add_argument("--crop-size", default=None, help="WxH crops, e.g. 160x120")
     parser.add_argument("--crops-per-frame", type=int, default=1)
     parser.add_argument("--precisions", default="fp32", help="comma list of fp32, bf16, auto")
+    parser.add_argument("--device", default="cpu", help="cpu or cuda")
     args = parser.parse_args()
     crop = tuple(int(v) for v in args.crop_size.split("x")) if args.crop_size else None
     options = {
@@ -131,7 +140,7 @@ def main() -> None:
     threads = args.threads or torch.get_num_threads()
     print(
         f"loss {args.loss}, batch {args.batch_size}, crops {args.crop_size or 'none'} x "
-        f"{args.crops_per_frame}, {args.steps} timed steps, torch threads {threads}"
+        f"{args.crops_per_frame}, {args.steps} timed steps, torch threads {threads}, device {args.device}"
     )
     header = (
         f"{'arch':9} {'size':8} {'prec':5} {'it/s':>7} {'s/step':>7} {'outside':>8}  "
@@ -143,7 +152,7 @@ def main() -> None:
         for arch, precision in itertools.product(args.archs.split(","), args.precisions.split(",")):
             r = bench(
                 arch, width, height, args.loss, args.steps, args.threads,
-                precision=precision, **options,
+                device=args.device, precision=precision, **options,
             )  # fmt: skip
             parts = " ".join(f"{1000 * r[p]:8.1f}ms" for p in PARTS)
             print(

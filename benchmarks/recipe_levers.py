@@ -35,6 +35,8 @@ VARIANTS: dict[str, tuple[str, dict[str, Any] | Callable[[int], dict[str, Any]]]
     "lambda-multi-180": ("multi-view weight 180 instead of 60", {"lambda_multi": 180.0}),
     "lr-3e-4": ("lr 3e-4 instead of 1e-3", {"lr": 3e-4}),
     "crops-2": ("two crops from each of the 4 frames per step", {"crops_per_frame": 2}),
+    "arch-tiny": ("network tiny (108K parameters) instead of half (1.7M)", {"arch": "tiny"}),
+    "arch-dsacstar": ("network dsacstar (6.9M parameters) instead of half", {"arch": "dsacstar"}),
     "bf16": ("network forward/backward in bfloat16 (--precision bf16)", {"precision": "bf16"}),
     # how a step's pixels are drawn: about the same pixels per step, from more or fewer frames
     "frames-8-small": (
