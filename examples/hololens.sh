@@ -6,16 +6,17 @@
 #
 # DATASET defaults to ../shared/data/hololens-cafe (540x360 RGB, poses, full K;
 # depth is never read for training). Both runs use the `fast` recipe (360x240
-# input) for HOLO_ITERATIONS steps (default 16000: about 30 minutes each on a
-# 2-core CPU at 9 steps/s); `ang+multi` also gets the recipe's triangulated warm
-# start, `ang` has no co-visibility to warm-start from. HOLO_THREADS sets torch's
-# threads per run (default 2). Results are in docs/results.md.
+# input) for HOLO_ITERATIONS steps (default 26000: 30 minutes each on a 2-core
+# CPU with bfloat16 at 14.4 steps/s, about 45 in float32); `ang+multi` also gets
+# the recipe's triangulated warm start, `ang` has no co-visibility to warm-start
+# from. HOLO_THREADS sets torch's threads per run (default 2); HOLO_LOSSES the
+# losses (default "ang ang+multi"). Results are in docs/results.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA="${1:-../shared/data/hololens-cafe}"
 OUT="${2:-holo-out}"
 BIN="${RELOC_BIN:-.venv/bin/reloc}"
-ITERATIONS="${HOLO_ITERATIONS:-16000}"
+ITERATIONS="${HOLO_ITERATIONS:-26000}"
 THREADS="${HOLO_THREADS:-2}"
 LOSSES="${HOLO_LOSSES:-ang ang+multi}"
 
