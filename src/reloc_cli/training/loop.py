@@ -49,6 +49,7 @@ from reloc_cli.training.process import deferred_sigint, torch_threads
 from reloc_cli.training.progress import TrainProgress
 from reloc_cli.training.sampler import FrameSampler, SamplerOptions
 from reloc_cli.training.schedule import learning_rate
+from reloc_cli.training.timing import PhaseClock
 
 SNAPSHOT_DIR = "snapshots"
 
@@ -229,7 +230,7 @@ def train_step(run: TrainingRun, timings: dict[str, float] | None = None) -> dic
     ``timings`` (optional) accumulates seconds spent in sample / forward / loss /
     backward / optimizer (the benchmark reads it; synchronises on CUDA).
     """
-    clock = _Clock(run.device, timings)
+    clock = PhaseClock(run.device, timings)
     it = run.iteration
     lr = learning_rate(run.config, it)
     for group in run.optimizer.param_groups:
@@ -260,22 +261,6 @@ def train_step(run: TrainingRun, timings: dict[str, float] | None = None) -> dic
     run.stepping = False
     clock.lap("optimizer")
     return {**metrics, "lr": lr}
-
-
-class _Clock:
-    def __init__(self, device: torch.device, timings: dict[str, float] | None) -> None:
-        self.timings = timings
-        self.sync = device.type == "cuda" and timings is not None
-        self.t = time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        if self.timings is None:
-            return
-        if self.sync:
-            torch.cuda.synchronize()
-        now = time.perf_counter()
-        self.timings[name] = self.timings.get(name, 0.0) + now - self.t
-        self.t = now
 
 
 def save(
