@@ -16,7 +16,7 @@ with disjoint --losses can train side by side before one call writes the page.
 Usage: python examples/compare_losses.py [--out cmp-out] [--scene scene.h5]
        [--iterations 1500] [--losses rep,rep+init,ang,ang+multi,ang+photo]
        [--results cmp-out/results.md] [--threads 2] [--seed 0] [--lr 3e-4]
-       [--image-height 120]
+       [--image-height 120] [--precision fp32]
 """
 
 from __future__ import annotations
@@ -64,6 +64,7 @@ def train_and_localize(args: argparse.Namespace, scene: Path, loss: str) -> tupl
         arch=args.arch,
         lr=args.lr,
         image_height=args.image_height,
+        precision=args.precision,
         log_every=max(1, args.iterations // 30),
         checkpoint_every=max(1, args.iterations // SNAPSHOTS),
         keep_checkpoints=True,
@@ -104,7 +105,8 @@ def start_error(args: argparse.Namespace, scene: Path) -> float | None:
     config = build_config(
         scene, run, recipe="fast", loss="ang", iterations=1, warm_iterations=0,
         seed=args.seed, threads=args.threads, device="cpu", arch=args.arch,
-        image_height=args.image_height, checkpoint_every=1, keep_checkpoints=True,
+        image_height=args.image_height, precision=args.precision, checkpoint_every=1,
+        keep_checkpoints=True,
     )  # fmt: skip
     if not (run / "checkpoint.pt").exists():
         train(config, progress=False)
@@ -148,6 +150,9 @@ def main() -> None:
     parser.add_argument(
         "--image-height", type=int, help="network input height (default: the fast recipe's)"
     )
+    parser.add_argument(
+        "--precision", default="auto", help="auto (the fast recipe's), fp32 or bf16"
+    )
     parser.add_argument("--losses", default="rep,rep+init,ang,ang+multi,ang+photo")
     parser.add_argument("--results", type=Path)
     parser.add_argument("--threads", type=int, default=2)
@@ -187,6 +192,7 @@ def main() -> None:
     changed = [
         f"lr {args.lr:g}" if args.lr else "",
         f"input height {args.image_height}" if args.image_height else "",
+        f"precision {args.precision}" if args.precision != "auto" else "",
     ]
     overrides = " (but " + ", ".join(c for c in changed if c) + ")" if any(changed) else ""
     text = "\n".join(
