@@ -1,9 +1,10 @@
 """The paper's claims at CPU scale: train each loss variant on one scene, same budget
 and seed, localize the test frames with each, and write a results page.
 
-For each loss (default: rep, rep+init, ang, ang+multi, ang+photo) it trains with the
-`fast` recipe's network, input and optimiser but WITHOUT the triangulated warm start
-(so that only the paper's losses differ between runs), localizes the test split,
+For each loss (default: rep, rep+init, ang, ang+multi, ang+photo) it trains with a
+recipe's input, crops and optimiser (--recipe: `fast`, the default, or `paper`), the
+network --arch, and WITHOUT the triangulated warm start (so that only the paper's
+losses differ between runs), localizes the test split,
 then writes to --results: the side-by-side table of `reloc report`, the training
 curves (loss, share of valid predictions, and the median scene-coordinate error of
 the test frames against iterations) as a PNG, the settings, the machine and the
@@ -17,6 +18,7 @@ Usage: python examples/compare_losses.py [--out cmp-out] [--scene scene.h5]
        [--iterations 1500] [--losses rep,rep+init,ang,ang+multi,ang+photo]
        [--results cmp-out/results.md] [--threads 2] [--seed 0] [--lr 3e-4]
        [--image-height 120] [--precision fp32]
+       [--recipe paper]
 """
 
 from __future__ import annotations
@@ -53,7 +55,7 @@ def train_and_localize(args: argparse.Namespace, scene: Path, loss: str) -> tupl
     config = build_config(
         scene,
         run,
-        recipe="fast",
+        recipe=args.recipe,
         loss=loss,
         iterations=args.iterations,
         warm_iterations=0,  # the paper's losses only
@@ -103,7 +105,7 @@ def start_error(args: argparse.Namespace, scene: Path) -> float | None:
     `ang` step at the warm-up's tiny learning rate."""
     run = args.out / "start"
     config = build_config(
-        scene, run, recipe="fast", loss="ang", iterations=1, warm_iterations=0,
+        scene, run, recipe=args.recipe, loss="ang", iterations=1, warm_iterations=0,
         seed=args.seed, threads=args.threads, device="cpu", arch=args.arch,
         image_height=args.image_height, precision=args.precision, checkpoint_every=1,
         keep_checkpoints=True,
@@ -146,13 +148,14 @@ def main() -> None:
     parser.add_argument("--scene", type=Path)
     parser.add_argument("--iterations", type=int, default=1500)
     parser.add_argument("--arch", default="half")
-    parser.add_argument("--lr", type=float, help="peak learning rate (default: the fast recipe's)")
     parser.add_argument(
-        "--image-height", type=int, help="network input height (default: the fast recipe's)"
+        "--recipe", default="fast", help="fast (default) or paper: input, crops, optimiser"
     )
+    parser.add_argument("--lr", type=float, help="peak learning rate (default: the recipe's)")
     parser.add_argument(
-        "--precision", default="auto", help="auto (the fast recipe's), fp32 or bf16"
+        "--image-height", type=int, help="network input height (default: the recipe's)"
     )
+    parser.add_argument("--precision", default="auto", help="auto (bf16 where fast), fp32 or bf16")
     parser.add_argument("--losses", default="rep,rep+init,ang,ang+multi,ang+photo")
     parser.add_argument("--results", type=Path)
     parser.add_argument("--threads", type=int, default=2)
@@ -199,7 +202,7 @@ def main() -> None:
         [
             "## Loss variants side by side",
             "",
-            f"Scene `{scene}`; network `{args.arch}`, the fast recipe's input, crops and "
+            f"Scene `{scene}`; network `{args.arch}`, the {args.recipe} recipe's input, crops and "
             f"optimiser without the warm start{overrides}, {args.iterations} iterations each, seed "
             f"{args.seed}; `rep+init` spends a third of them on constant-depth targets.",
             f"Machine: {platform.machine()}, {os.cpu_count()} CPUs, torch {torch.__version__},"
