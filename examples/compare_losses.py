@@ -34,13 +34,14 @@ import numpy as np
 import torch
 
 from reloc_cli.demo_scene import demo_scene
+from reloc_cli.devices import PRECISION_CHOICES
 from reloc_cli.evaluation.render import render_report
 from reloc_cli.evaluation.report import ReportConfig, build_report
 from reloc_cli.evaluation.scene_coords import scene_coordinate_errors
 from reloc_cli.localization.localize import LocalizeConfig, localize
 from reloc_cli.scene.io import load_scene
 from reloc_cli.training.checkpoint import load_inference_model
-from reloc_cli.training.config import build_config
+from reloc_cli.training.config import RECIPES, build_config
 from reloc_cli.training.loop import SNAPSHOT_DIR, train
 
 SNAPSHOTS = 8  # per run, for the scene-coordinate error curve
@@ -149,13 +150,21 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, default=1500)
     parser.add_argument("--arch", default="half")
     parser.add_argument(
-        "--recipe", default="fast", help="fast (default) or paper: input, crops, optimiser"
+        "--recipe",
+        default="fast",
+        choices=RECIPES,
+        help="fast (default) or paper: input, crops, optimiser",
     )
     parser.add_argument("--lr", type=float, help="peak learning rate (default: the recipe's)")
     parser.add_argument(
         "--image-height", type=int, help="network input height (default: the recipe's)"
     )
-    parser.add_argument("--precision", default="auto", help="auto (bf16 where fast), fp32 or bf16")
+    parser.add_argument(
+        "--precision",
+        default="auto",
+        choices=PRECISION_CHOICES,
+        help="auto (bf16 where fast), fp32 or bf16",
+    )
     parser.add_argument("--losses", default="rep,rep+init,ang,ang+multi,ang+photo")
     parser.add_argument("--results", type=Path)
     parser.add_argument("--threads", type=int, default=2)
