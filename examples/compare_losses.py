@@ -51,23 +51,30 @@ def run_name(loss: str) -> str:
     return loss.replace("+", "-")
 
 
+def shared_options(args: argparse.Namespace) -> dict:
+    """The options every run of a comparison (and its starting point) has in common."""
+    return dict(
+        recipe=args.recipe,
+        warm_iterations=0,  # the paper's losses only
+        seed=args.seed,
+        threads=args.threads,
+        device="cpu",
+        arch=args.arch,
+        image_height=args.image_height,
+        precision=args.precision,
+    )
+
+
 def train_and_localize(args: argparse.Namespace, scene: Path, loss: str) -> tuple[Path, float]:
     run = args.out / run_name(loss)
     config = build_config(
         scene,
         run,
-        recipe=args.recipe,
+        **shared_options(args),
         loss=loss,
         iterations=args.iterations,
-        warm_iterations=0,  # the paper's losses only
         init_iterations=args.iterations // 3,
-        seed=args.seed,
-        threads=args.threads,
-        device="cpu",
-        arch=args.arch,
         lr=args.lr,
-        image_height=args.image_height,
-        precision=args.precision,
         log_every=max(1, args.iterations // 30),
         checkpoint_every=max(1, args.iterations // SNAPSHOTS),
         keep_checkpoints=True,
@@ -106,9 +113,7 @@ def start_error(args: argparse.Namespace, scene: Path) -> float | None:
     `ang` step at the warm-up's tiny learning rate."""
     run = args.out / "start"
     config = build_config(
-        scene, run, recipe=args.recipe, loss="ang", iterations=1, warm_iterations=0,
-        seed=args.seed, threads=args.threads, device="cpu", arch=args.arch,
-        image_height=args.image_height, precision=args.precision, checkpoint_every=1,
+        scene, run, **shared_options(args), loss="ang", iterations=1, checkpoint_every=1,
         keep_checkpoints=True,
     )  # fmt: skip
     if not (run / "checkpoint.pt").exists():
