@@ -113,9 +113,7 @@ def run_recipe(args: argparse.Namespace, scene: Path, recipe: str) -> list[Point
             sc.median_r_deg,
             sc.median_coord_m,
         )
-        points.append(
-            Point(recipe, minutes, snap.iteration, sc.test_frames, within, t, r, coord)
-        )
+        points.append(Point(recipe, minutes, snap.iteration, sc.test_frames, within, t, r, coord))
         print(
             f"{recipe:6s} {minutes:5.1f} min  iter {points[-1].iteration:6d}  "
             f"5cm/5°: {within:6.1%}  t {t * 100:7.1f} cm  R {r:6.2f}°  coord {coord:.3f} m"

@@ -160,17 +160,24 @@ def seed_summary(
     seeds = sorted(per_seed)
     head = (
         "| loss | "
-        + " | ".join(f"seed {s}" for s in seeds)
-        + " | mean | spread | final coord err (mean) |"
+        + " | ".join(f"5cm/5° seed {s}" for s in seeds)
+        + " | mean | spread | "
+        + " | ".join(f"coord err seed {s}" for s in seeds)
+        + " | mean | spread |"
     )
-    rows = [head, "|---" * (len(seeds) + 4) + "|"]
+    rows = [head, "|---" * (2 * len(seeds) + 5) + "|"]
     for i, loss in enumerate(losses):
         shares = [per_seed[s].runs[i].summary.complete.within_pct(0) for s in seeds]  # type: ignore[attr-defined]
         finals = [list(errors[s][loss].values())[-1] for s in seeds if errors[s].get(loss)]
-        coord = f"{np.mean(finals):.3g} m" if finals else "—"
+        if len(finals) == len(seeds):
+            coords = " | ".join(f"{e:.3g} m" for e in finals)
+            coords += f" | {np.mean(finals):.3g} m | {max(finals) - min(finals):.3g} m"
+        else:
+            coords = " | ".join("—" for _ in range(len(seeds) + 2))
         cells = " | ".join(f"{v:.1f}%" for v in shares)
         rows.append(
-            f"| {loss} | {cells} | {np.mean(shares):.1f}% | {max(shares) - min(shares):.1f} | {coord} |"
+            f"| {loss} | {cells} | {np.mean(shares):.1f}% | {max(shares) - min(shares):.1f} | "
+            f"{coords} |"
         )
     return rows
 

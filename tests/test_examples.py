@@ -34,7 +34,12 @@ def test_compare_losses_writes_a_results_page(tmp_path: Path) -> None:
     assert "(but precision fp32)" in page
     assert "Median scene-coordinate error of the test frames" in page
     assert "| ang+multi | " in page and "At the start" in page  # the error table and start
-    assert "| loss | seed 0 | seed 1 | mean | spread |" in page  # the seeds' summary
+    # the seeds' summary: each seed's share and final coordinate error, mean and spread
+    assert "| loss | 5cm/5° seed 0 | 5cm/5° seed 1 | mean | spread | coord err seed 0 |" in page
+    row = next(
+        line for line in page.splitlines() if line.startswith("| ang+multi | ") and "%" in line
+    )
+    assert row.count(" m |") == 4, row  # two seeds' errors, their mean and spread
     assert (out / "results.png").stat().st_size > 1000
     for seed in (0, 1):
         assert (out / f"seed-{seed}" / "ang-multi" / "poses.txt").is_file()
