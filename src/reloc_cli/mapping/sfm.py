@@ -20,6 +20,7 @@ from pathlib import Path
 
 import pycolmap
 
+from reloc_cli.errors import InputError
 from reloc_cli.scene import colmap_steps
 
 ProgressFn = Callable[[str, int, int], None]
@@ -92,17 +93,27 @@ def import_images(
     """Add the images to the database, one shared camera per prior, with the prior's focal.
 
     Images already in the database are skipped; their cameras get the prior again.
+    A prior whose images are partly in the database (an import that was killed)
+    adds the rest to the camera those hold, so a resumed run still has one camera
+    per prior (a second camera would get its own focal in bundle adjustment).
     """
     pycolmap.Database.open(db_path).close()  # creates the file
     known = image_records(db_path)
-    reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = camera_model
     for prior in priors:
         new = [n for n in prior.names if n not in known]
-        if new:
-            pycolmap.import_images(
-                db_path, image_dir, pycolmap.CameraMode.SINGLE, list(new), reader
+        if not new:
+            continue
+        reader = pycolmap.ImageReaderOptions()
+        reader.camera_model = camera_model
+        held = sorted({known[n][1] for n in prior.names if n in known})
+        if len(held) > 1:
+            raise InputError(
+                f"{db_path}: the images of one camera are spread over cameras {held}; "
+                "delete the map's work folder and run again"
             )
+        if held:
+            reader.existing_camera_id = held[0]
+        pycolmap.import_images(db_path, image_dir, pycolmap.CameraMode.SINGLE, list(new), reader)
     records = image_records(db_path)
     db = pycolmap.Database.open(db_path)
     try:
