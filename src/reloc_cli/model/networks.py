@@ -69,10 +69,21 @@ class LessMoreBody(nn.Module):
         self.fc2 = nn.Conv2d(4096, 4096, 1, device="meta")
         self.head = Float32Conv2d(4096, 3, 1, device="meta")
 
-    def forward(self, x: Tensor) -> Tensor:
+    def encode(self, x: Tensor) -> Tensor:
+        """The 3x3 layers: (B, 3, H, W) -> features (B, 512, H/8, W/8)."""
         for conv in self.convs:
             x = F.relu(conv(x))
+        return x
+
+    def decode(self, x: Tensor) -> Tensor:
+        """The 1x1 layers (per output cell): features -> raw (B, 3, h, w)."""
         return self.head(F.relu(self.fc2(F.relu(self.fc1(x)))))
+
+    def head_modules(self) -> list[nn.Module]:
+        return [self.fc1, self.fc2, self.head]
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.decode(self.encode(x))
 
 
 class ResidualBody(nn.Module):
@@ -108,12 +119,22 @@ class ResidualBody(nn.Module):
             x = F.relu(layer(x))
         return x
 
-    def forward(self, x: Tensor) -> Tensor:
+    def encode(self, x: Tensor) -> Tensor:
+        """Stem and the first two residual blocks: (B, 3, H, W) -> (B, c5, H/8, W/8)."""
         res = self._chain(self.stem, x)
         res = res + self._chain(self.res1, res)
-        res = self.res2_skip(res) + self._chain(self.res2, res)
+        return self.res2_skip(res) + self._chain(self.res2, res)
+
+    def decode(self, res: Tensor) -> Tensor:
+        """The all-1x1 rest (per output cell): features -> raw (B, 3, h, w)."""
         res = res + self._chain(self.res3, res)
         return self.head(self._chain(self.fc, res))
+
+    def head_modules(self) -> list[nn.Module]:
+        return [self.res3, self.fc, self.head]
+
+    def forward(self, x: Tensor) -> Tensor:
+        return self.decode(self.encode(x))
 
 
 @dataclass(frozen=True)
@@ -178,12 +199,26 @@ class CoordinateNet(nn.Module):
 
     def forward(self, image_B3HW: Tensor) -> Tensor:
         """RGB in [0, 1] (B, 3, H, W), H and W multiples of 8 -> world coordinates (B, 3, H/8, W/8), metres."""
+        return self.decode(self.encode(image_B3HW))
+
+    def encode(self, image_B3HW: Tensor) -> Tensor:
+        """RGB in [0, 1] (B, 3, H, W) -> the body's features (B, C, H/8, W/8): every
+        layer with a spatial extent. ``decode`` is per output cell (1x1 layers only),
+        so a cell's prediction is ``decode`` of its feature vector alone."""
         if image_B3HW.ndim != 4 or image_B3HW.shape[1] != 3:
             raise ValueError(f"expected an RGB batch (B, 3, H, W), got {tuple(image_B3HW.shape)}")
         H, W = image_B3HW.shape[-2:]
         grid_shape(W, H)  # ValueError unless multiples of the output stride
-        raw = self.body((image_B3HW - INPUT_MEAN) / INPUT_STD)
+        return self.body.encode((image_B3HW - INPUT_MEAN) / INPUT_STD)
+
+    def decode(self, features_BChw: Tensor) -> Tensor:
+        """Features (B, C, h, w) -> world coordinates (B, 3, h, w), metres."""
+        raw = self.body.decode(features_BChw)
         return self.output_offset.view(1, 3, 1, 1) + self.output_scale * raw
+
+    def head_parameters(self) -> list[nn.Parameter]:
+        """The parameters of ``decode`` (the 1x1 layers after the features)."""
+        return [p for m in self.body.head_modules() for p in m.parameters()]
 
 
 def _initialise(body: nn.Module, generator: torch.Generator) -> None:

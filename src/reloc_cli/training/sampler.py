@@ -349,13 +349,44 @@ class FrameSampler:
             batch.photometric = self._photometric(image_B3HW, windows)
         return batch
 
-    def _multiview(self, i: int, ox: int, oy: int) -> MultiViewTargets | None:
+    def whole_frames(self, frames: list[int], shifts: list[tuple[int, int]]) -> TrainBatch:
+        """Whole frames (no crop), frame ``frames[b]`` shifted by ``shifts[b]`` = (dx, dy)
+        as step 2 of the module docstring, with the targets the options ask for (other
+        views of Eq. 4 drawn from this sampler's generator). Indices are positions in
+        ``train_index``; the batch is (B, 3, H, W) at the training resolution."""
+        o = self.options
+        images, Ks, multis = [], [], []
+        for i, (dx, dy) in zip(frames, shifts, strict=True):
+            images.append(self._shifted(i, dx, dy))
+            K = self.K_F33[i].clone()
+            K[0, 2] += dx
+            K[1, 2] += dy
+            Ks.append(K)
+            if o.multi:
+                multis.append(self._multiview(i, dx, dy, (self.width, self.height)))
+        image_B3HW = torch.stack(images).float().div_(255.0)
+        index = torch.as_tensor(frames, dtype=torch.int64, device=self.cam_from_world_F44.device)
+        batch = TrainBatch(
+            image_B3HW=image_B3HW,
+            K_B33=torch.stack(Ks),
+            cam_from_world_B44=self.cam_from_world_F44[index],
+            multiview=multis if o.multi else None,
+        )
+        if o.photo:
+            batch.photometric = self._photometric(
+                image_B3HW, [(i, 0, 0) for i in frames], whole=True
+            )
+        return batch
+
+    def _multiview(
+        self, i: int, ox: int, oy: int, size: tuple[int, int] | None = None
+    ) -> MultiViewTargets | None:
         if self.covis is None:  # only built for +multi losses
             raise RuntimeError("multi-view targets asked for, but the sampler has no co-visibility")
         cov = self.covis[i]
         if cov is None:
             return None
-        cw, ch = self.sample_size
+        cw, ch = size or self.sample_size
         xy = cov.kp_xy_K2 + torch.tensor([ox, oy], dtype=torch.float32, device=self.device)
         inside = pixels_inside(xy, ch // OUTPUT_STRIDE, cw // OUTPUT_STRIDE)
         idx = torch.nonzero(inside).squeeze(1)
@@ -375,7 +406,7 @@ class FrameSampler:
         )
 
     def _photometric(
-        self, image_B3HW: torch.Tensor, windows: list[tuple[int, int, int]]
+        self, image_B3HW: torch.Tensor, windows: list[tuple[int, int, int]], whole: bool = False
     ) -> PhotometricTargets:
         if self.neighbours is None:  # only built for +photo losses
             raise RuntimeError("photometric targets asked for, but the sampler has no neighbours")
@@ -384,7 +415,7 @@ class FrameSampler:
             nb = self.neighbours[i]
             picks.append(int(nb[self._randint(0, len(nb) - 1)]))
         n = torch.as_tensor(picks, dtype=torch.int64, device=self.device)
-        if self.options.crop_size is None:
+        if self.options.crop_size is None or whole:
             neighbour_B3hw = self.small_images_F3hw[n]
             neighbour_K_B33 = self.K_small_F33[n]
         else:
