@@ -33,10 +33,11 @@ def main() -> None:
     parser.add_argument("--copies", default="1")
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--scene", type=Path, help="the scene file (default: the run's own)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     stored = stored_config(args.run)
-    config = build_config(stored.scene_path, args.run, resume=True)
+    config = build_config(args.scene or stored.scene_path, args.run, resume=True)
     run = setup_run(config)
     if run.validator is None:
         raise SystemExit(f"{args.run}: trained without --val-frames; nothing to score")

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 from pathlib import Path
 from typing import Any
 
@@ -21,6 +22,8 @@ def _value(text: str) -> Any:
     text = text.strip().strip("`")
     if text == "none":
         return None
+    if text in ("true", "false"):
+        return text == "true"
     if "x" in text and text.replace("x", "").isdigit():
         w, h = text.split("x")
         return (int(w), int(h))
@@ -131,3 +134,55 @@ def test_resuming_a_longer_fast_run_keeps_its_warm_start(monkeypatch) -> None:
     resumed = build_config(Path("s.h5"), Path("run"), recipe="fast", resume=True, iterations=16000)
     assert resumed.losses.warm_iterations == 16000 and resumed.run.resume
     assert dataclasses.replace(resumed, resume=False) == stored
+
+
+def test_an_explicit_image_height_fixes_the_height() -> None:
+    assert build_config(Path("s.h5"), Path("run"), recipe="fast").sampler.height_from_scene
+    fixed = build_config(Path("s.h5"), Path("run"), recipe="fast", image_height=240)
+    assert not fixed.sampler.height_from_scene and fixed.sampler.image_height == 240
+    both = build_config(
+        Path("s.h5"), Path("run"), recipe="fast", image_height=480, height_from_scene=True
+    )
+    assert both.sampler.height_from_scene and both.sampler.image_height == 480
+    assert not build_config(Path("s.h5"), Path("run")).sampler.height_from_scene  # paper
+
+
+def test_the_input_height_follows_the_scenes_keypoints_per_cell(tmp_path: Path) -> None:
+    from reloc_cli.training.scene_defaults import MIN_KEYPOINTS_PER_CELL, choose_image_height
+
+    dense = build_box_scene(
+        tmp_path / "d", width=64, height=48, train_per_sequence=3, keypoint_step=4
+    )
+    sparse = build_box_scene(
+        tmp_path / "s", width=64, height=48, train_per_sequence=3, keypoint_step=16
+    )
+    keep = choose_image_height(dense.scene, dense.scene.split_indices("train"), 48)
+    assert keep.keypoints_per_cell >= MIN_KEYPOINTS_PER_CELL and keep.height == 48
+    halve = choose_image_height(sparse.scene, sparse.scene.split_indices("train"), 48)
+    assert halve.keypoints_per_cell < MIN_KEYPOINTS_PER_CELL and halve.height == 24
+    cells = (64 // 8) * (48 // 8)
+    assert halve.keypoints_per_cell == pytest.approx(halve.keypoints_per_frame / cells)
+    assert "24, not 48" in halve.describe()
+
+    # A fast run on the sparse scene trains at 24 px, records it, and resumes.
+    config = build_config(
+        sparse.path, tmp_path / "run", recipe="fast", loss="ang+multi", arch="tiny",
+        image_height=48, height_from_scene=True, crop_size=(40, 32), iterations=3,
+        warmup_iterations=1, log_every=1, device="cpu", threads=1,
+    )  # fmt: skip
+    result = train(config)
+    assert result.image_size == (32, 24) and result.sample_size == (32, 24)
+    assert result.input_note == halve.describe()
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())
+    sampler = stored["config"]["sampler"]
+    assert sampler["image_height"] == 24 and sampler["crop_size"] == [32, 24]
+    assert not sampler["height_from_scene"]  # consumed: a resume keeps 24
+    assert stored["result"]["input_height"] == halve.describe()
+    again = build_config(sparse.path, tmp_path / "run", resume=True, iterations=5)
+    assert train(again).iteration == 5
+    named = build_config(  # the recipe named again resolves to the same height
+        sparse.path, tmp_path / "run", recipe="fast", resume=True, iterations=6,
+        loss="ang+multi", arch="tiny", image_height=48, height_from_scene=True,
+        crop_size=(40, 32), warmup_iterations=1, warm_iterations=3, log_every=1, threads=1,
+    )  # fmt: skip
+    assert train(named).image_size == (32, 24)

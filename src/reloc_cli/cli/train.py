@@ -191,6 +191,15 @@ def register(app: typer.Typer) -> None:
                 f"{_default('image_height', 'paper')}",
             ),
         ] = None,
+        height_from_scene: Annotated[
+            bool | None,
+            typer.Option(
+                "--height-from-scene/--fixed-height",
+                help="Halve --image-height for a scene with fewer than one corresponded "
+                "keypoint per output cell there (the run's summary says which); an explicit "
+                f"--image-height fixes it. {_default('height_from_scene', 'paper')}",
+            ),
+        ] = None,
         coarse_height: Annotated[
             int | None,
             typer.Option(
@@ -425,6 +434,7 @@ def register(app: typer.Typer) -> None:
             crop_size=parse_crop_size(crop_size),
             crops_per_frame=crops_per_frame,
             image_height=image_height,
+            height_from_scene=height_from_scene,
             coarse_height=coarse_height,
             coarse_until=coarse_until,
             init_iterations=init_iterations,
@@ -595,6 +605,10 @@ def summary_table(result: TrainResult) -> Table:
             f"({result.iterations_per_s:.2f} it/s)",
         ),
     ]
+    if result.input_note:
+        rows.append(
+            ("input height", f"{result.input_note} (--recipe fast; --image-height fixes it)")
+        )
     if "loss" in m:
         rows.append(("final loss", f"{m['loss']:.4g}"))
     if "valid_share" in m:

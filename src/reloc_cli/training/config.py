@@ -428,6 +428,7 @@ def validate(c: SimpleNamespace) -> None:
 _FAST: dict[str, Any] = {
     "arch": "half",
     "image_height": 240,
+    "height_from_scene": True,
     "iterations": 9000,
     "lr": 1e-3,
     "warmup_iterations": 200,
@@ -514,6 +515,8 @@ def _recipe_options(recipe: str, given: dict[str, Any]) -> dict[str, Any]:
     ):
         # a recipe that warm-starts its whole run keeps doing so when the run is longer
         options["warm_iterations"] = given["iterations"]
+    if "image_height" in given and "height_from_scene" not in given:
+        options["height_from_scene"] = False  # the height asked for is the height used
     return options
 
 

@@ -38,6 +38,7 @@ import torch
 from reloc_cli.atomic import atomic_path
 from reloc_cli.devices import resolve_memory_format, resolve_precision
 from reloc_cli.errors import CheckpointError, ConfigError, TrainingDiverged
+from reloc_cli.grid import input_size
 from reloc_cli.losses.combined import LossOptions, LossPlan, compute_loss
 from reloc_cli.model.networks import CoordinateNet, build_network, count_parameters
 from reloc_cli.progress import SILENT, ProgressSink, running
@@ -57,6 +58,7 @@ from reloc_cli.training.metrics_log import MetricsWindow, append_metrics, trunca
 from reloc_cli.training.process import deferred_sigint, torch_threads
 from reloc_cli.training.run_folder import RunFolder
 from reloc_cli.training.sampler import FrameSampler, StagedSampler
+from reloc_cli.training.scene_defaults import HeightChoice, choose_image_height
 from reloc_cli.training.schedule import learning_rate
 from reloc_cli.training.timing import PhaseClock
 from reloc_cli.training.validation import ValidationResult, Validator, validation_frames
@@ -90,6 +92,7 @@ class TrainResult:
     checkpoint_iteration: int | None
     config: TrainConfig
     world_size: int = 1  # processes of a data-parallel run; batch_size is per process
+    input_note: str | None = None  # how the input height was chosen from the scene (fast)
 
 
 @dataclass
@@ -106,6 +109,7 @@ class TrainingRun:
     loss_options: LossOptions  # config.losses with proxy_depth auto set from the scene
     precision: str = "fp32"  # config.run.precision resolved for the device: fp32 or bf16
     scale: SceneScale | None = None
+    height_choice: HeightChoice | None = None  # the input height chosen from the scene
     validator: Validator | None = None
     best: ValidationResult | None = None
     iteration: int = 0
@@ -187,6 +191,7 @@ def setup_run(
     device = ranks.device(config.run.device)
     _check_run_dir(config)
     scene = load_scene(config.scene_path)
+    config, height_choice = resolve_scene_height(config, scene)
     guards.before_training(config, spec, scene, device)  # run folder, covis, memory
     init_seed, sample_seed = _derived_seeds(config.run.seed)
     offset = mean_camera_centre(scene) if len(scene.split_indices("train")) else (0.0, 0.0, 0.0)
@@ -238,12 +243,35 @@ def setup_run(
     precision = resolve_precision(config.run.precision, device)
     run = TrainingRun(config, plan, device, net, optimizer, sampler, meta, loss_options, precision)
     run.scale = scale
+    run.height_choice = height_choice
     run.validator = validator
     run.ranks = ranks
     if config.run.resume:
         _restore(run)
     run.model = ranks.wrap(net, device)
     return run
+
+
+def resolve_scene_height(
+    config: TrainConfig, scene: SceneData
+) -> tuple[TrainConfig, HeightChoice | None]:
+    """``config`` with ``height_from_scene`` applied (``scene_defaults``): the chosen
+    height as ``image_height``, crops no larger than the images, and the flag off (so
+    the stored config is final: a resume as started, or with the recipe named again,
+    resolves to what the checkpoint holds)."""
+    sampler = config.sampler
+    train = scene.split_indices("train")
+    if not sampler.height_from_scene or len(train) == 0:
+        return config, None
+    choice = choose_image_height(scene, train, sampler.image_height)
+    changes: dict = {"image_height": choice.height, "height_from_scene": False}  # consumed
+    if sampler.crop_size is not None:
+        first = scene.frames[int(train[0])]
+        width, height = input_size(first.width, first.height, choice.height)
+        changes["crop_size"] = (min(sampler.crop_size[0], width), min(sampler.crop_size[1], height))
+    if sampler.coarse_height is not None and sampler.coarse_height >= choice.height:
+        changes["coarse_height"] = None
+    return dataclasses.replace(config, **changes), choice
 
 
 def _restore(run: TrainingRun) -> None:
@@ -419,6 +447,7 @@ def train(
     progress = progress if ranks.is_main else SILENT  # rank 0 shows the bars
     with torch_threads(config.run.threads):
         run = setup_run(config, progress, ranks)
+        config = run.config  # with what was derived from the scene (height_from_scene)
         run.on_checkpoint = on_checkpoint
         distributed = ranks.describe(config.sampler.batch_size) if ranks.active else None
         if ranks.is_main:
@@ -446,6 +475,8 @@ def _result_summary(run: TrainingRun, result: TrainResult) -> dict:
     }
     if run.best is not None:
         summary["best_validation"] = run.best.to_metrics()
+    if run.height_choice is not None:
+        summary["input_height"] = run.height_choice.describe()
     return summary
 
 
@@ -543,6 +574,7 @@ def _loop(run: TrainingRun, progress: ProgressSink) -> TrainResult:
         checkpoint_iteration=run.last_checkpoint,
         config=config,
         world_size=run.ranks.world_size,
+        input_note=run.height_choice.describe() if run.height_choice is not None else None,
     )
 
 

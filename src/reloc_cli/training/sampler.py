@@ -67,6 +67,11 @@ class SamplerOptions:
 
     image_height: int = 480
     """Training input height; width follows the aspect, rounded to a multiple of 8."""
+    height_from_scene: bool = False
+    """Halve ``image_height`` for a scene with few corresponded keypoints per output
+    cell (``training.scene_defaults``; the ``fast`` recipe; an explicit --image-height
+    turns it off). Resolved when the run starts: the run's stored config holds the
+    chosen height with this flag off, and config.json's result says why."""
     batch_size: int = 1
     """Frames per step."""
     crop_size: tuple[int, int] | None = None

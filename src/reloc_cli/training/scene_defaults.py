@@ -1,0 +1,74 @@
+"""What a recipe derives from the scene `prepare` wrote, rather than from constants.
+
+**The input height** (``SamplerOptions.height_from_scene``, set by the ``fast``
+recipe). The multi-view term (Eq. 4) and the warm start train the output cells
+that hold a corresponded keypoint (Eq. 4's P*); the other cells (P-) get only the
+single-view angle term, which fixes their rays but not their depth, and a small
+share of the gradient. On hololens-cafe (509 corresponded keypoints per frame,
+about 0.4 per output cell at 240 px) the ``fast`` recipe at 240 px left the P-
+cells of its own training frames at a median 56 cm from the truth after 15
+minutes, the P* cells at 14 cm; at 120 px (about 1.5 keypoints per cell) 30 cm and
+9 cm, and the validation poses were closer (docs/results.md). The demo scene has
+about 2200 per frame, 1.8 per cell at 240 px.
+
+The rule: train at the recipe's height H unless the training frames hold fewer
+than ``MIN_KEYPOINTS_PER_CELL`` corresponded keypoints per output cell there (mean
+over the training frames, keypoints counted once each), then at H / 2 (a multiple
+of 8). Two heights only: those are the ones measured.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from reloc_cli.grid import OUTPUT_STRIDE, input_size
+from reloc_cli.scene.data import SceneData
+
+MIN_KEYPOINTS_PER_CELL = 1.0
+"""Fewer corresponded keypoints per output cell than this at the recipe's height
+halves it (between hololens-cafe's 0.4 and the demo's 1.8)."""
+
+
+@dataclass(frozen=True)
+class HeightChoice:
+    """The input height chosen for a scene, and what it was chosen from."""
+
+    height: int
+    keypoints_per_frame: float
+    keypoints_per_cell: float  # at the recipe's height
+    recipe_height: int
+
+    def describe(self) -> str:
+        if self.height == self.recipe_height:
+            return (
+                f"input height {self.height}: {self.keypoints_per_frame:.0f} corresponded "
+                f"keypoints per training frame, {self.keypoints_per_cell:.2f} per output cell"
+            )
+        return (
+            f"input height {self.height}, not {self.recipe_height}: "
+            f"{self.keypoints_per_frame:.0f} corresponded keypoints per training frame are "
+            f"{self.keypoints_per_cell:.2f} per output cell at {self.recipe_height} "
+            f"(fewer than {MIN_KEYPOINTS_PER_CELL:g})"
+        )
+
+
+def keypoints_per_frame(scene: SceneData, train_index: np.ndarray) -> float:
+    """Mean number of corresponded keypoints of the training frames."""
+    if len(train_index) == 0:
+        return 0.0
+    return float(np.mean([scene.covis.frame(int(f)).num_keypoints for f in train_index]))
+
+
+def choose_image_height(scene: SceneData, train_index: np.ndarray, height: int) -> HeightChoice:
+    """``height``, or half of it for a scene with few keypoints per cell (module docstring)."""
+    first = scene.frames[int(train_index[0])]
+    width, _ = input_size(first.width, first.height, height)
+    cells = (width // OUTPUT_STRIDE) * (height // OUTPUT_STRIDE)
+    per_frame = keypoints_per_frame(scene, train_index)
+    per_cell = per_frame / cells
+    chosen = height
+    if per_cell < MIN_KEYPOINTS_PER_CELL:
+        chosen = max(OUTPUT_STRIDE, (height // 2) // OUTPUT_STRIDE * OUTPUT_STRIDE)
+    return HeightChoice(chosen, per_frame, per_cell, height)
