@@ -1,0 +1,79 @@
+"""Test-time solver settings on a run's validation split (never the test split).
+
+    python benchmarks/solver_settings.py RUN/best.pt SCENE.h5 --val-frames 20 \
+        --thresholds 2,3,5,7.5,10,15 --hypotheses 256 --refine-rounds 8
+
+Localizes the run's own validation frames (``validation_frames`` with the same
+count: whole blocks of consecutive training frames the run never trained on)
+with the network as `reloc localize` runs it, once per inlier threshold (pixels
+of the network input: at a lower input height one pixel covers more of the
+image), hypothesis count and refinement depth, and prints the 5cm/5° share and
+the median errors of each setting. For choosing `localize`'s defaults by
+validation, as issue 15 asks, rather than by the test split.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+from pathlib import Path
+
+import torch
+
+from reloc_cli.scene.io import load_scene
+from reloc_cli.solver.base import SolverOptions
+from reloc_cli.training.checkpoint import load_inference_model
+from reloc_cli.training.validation import Validator, validation_frames
+
+
+def _numbers(text: str, kind: type) -> list:
+    return [kind(v) for v in text.split(",") if v.strip()]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("checkpoint", type=Path)
+    parser.add_argument("scene", type=Path)
+    parser.add_argument("--val-frames", type=int, default=20)
+    parser.add_argument("--thresholds", default="2,3,5,7.5,10,15")
+    parser.add_argument("--hypotheses", default="256")
+    parser.add_argument("--refine-rounds", default="8")
+    parser.add_argument("--seeds", type=int, default=1, help="RANSAC seeds per setting")
+    parser.add_argument("--threads", type=int, default=2)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    device = torch.device("cpu")
+    model = load_inference_model(args.checkpoint, device)
+    scene = load_scene(args.scene)
+    frames = [scene.frames[int(f)] for f in validation_frames(scene, args.val_frames)]
+    print(
+        f"{args.checkpoint}: input height {model.image_height}, "
+        f"{len(frames)} validation frames, {args.seeds} RANSAC seed(s) per setting"
+    )
+    print(f"{'threshold px':>12s} {'hyps':>5s} {'refine':>6s} {'5cm/5°':>7s} "
+          f"{'median t':>9s} {'median R':>9s} {'failed':>6s} {'s/frame':>8s}")  # fmt: skip
+    grid = itertools.product(
+        _numbers(args.thresholds, float),
+        _numbers(args.hypotheses, int),
+        _numbers(args.refine_rounds, int),
+    )
+    validator = None
+    for threshold, hypotheses, rounds in grid:
+        options = SolverOptions(hypotheses=hypotheses, threshold_px=threshold, refine_rounds=rounds)
+        for seed in range(args.seeds):
+            if validator is None:
+                validator = Validator(frames, model.image_height, device, options, seed)
+            validator.options, validator.seed = options, seed
+            start = time.perf_counter()
+            result = validator(model.net)
+            per_frame = (time.perf_counter() - start) / max(len(frames), 1)
+            print(
+                f"{threshold:12g} {hypotheses:5d} {rounds:6d} "
+                f"{100 * result.within_5cm_5deg:6.1f}% {100 * result.median_t_m:7.1f}cm "
+                f"{result.median_r_deg:8.2f}° {result.failed:6d} {per_frame:8.3f}"
+            )
+
+
+if __name__ == "__main__":
+    main()
