@@ -5,11 +5,12 @@
 #   bash examples/hololens.sh [DATASET] [OUT]
 #
 # DATASET defaults to ../shared/data/hololens-cafe (540x360 RGB, poses, full K;
-# depth is never read for training). Both runs use the `fast` recipe (360x240
-# input) for HOLO_ITERATIONS steps (default 26000: 30 minutes each on a 2-core
-# CPU with bfloat16 at 14.4 steps/s, about 100 minutes in float32 on a CPU
-# without it); `ang+multi` also gets the recipe's triangulated warm start (sparse
-# SfM points as supervision, not in the paper), `ang` has no co-visibility to
+# depth is never read for training). Both runs use the `fast` recipe (its
+# input height from the scene: 176x120 here, docs/results.md) for
+# HOLO_ITERATIONS steps (default 26000: about 22 minutes each on a 2-core CPU
+# with bfloat16 at about 20 steps/s, over an hour in float32 on a CPU without
+# it); `ang+multi` also gets the recipe's triangulated warm start (sparse SfM
+# points as supervision, not in the paper), `ang` has no co-visibility to
 # warm-start from. HOLO_THREADS sets torch's threads per run (default 2);
 # HOLO_LOSSES the losses (default "ang ang+multi"); HOLO_TRAIN_ARGS extra options
 # for `reloc train`. An existing OUT/scene.h5 is used as it is (prepare is
