@@ -9,13 +9,14 @@ From the same random start (same seed, so the same initial weights):
    leave the depth along each ray free; the paper credits the patch-based
    predictions (a patch looks alike from nearby views) with pinning it. At this
    scale (a 108K-parameter net, under a minute of CPU) ``ang`` first lets the
-   depth run away (the median error rose from 2.7 m at the start to about 10 m
-   in the first 500 steps, as measured before on a synthetic room), then brings it
-   down once the rays are fitted, to below the starting error, while ``rep``'s
-   error keeps growing. This is asserted at 160x120, where the net's receptive
-   field (about 80 px) is a patch of the image rather than all of it, over 4000
-   steps. (At lr 1e-3 ``ang`` gets there sooner, but ``rep`` then converged too
-   in one of two runs: from scratch it is erratic rather than always failing.)
+   depth run away (the median error rose from 2.7 m at the start to about 4 m
+   in the first 1000 steps), then brings it down once the rays are fitted, to
+   below the starting error. This is asserted at 160x120, where the net's
+   receptive field (about 80 px) is a patch of the image rather than all of it,
+   over 4000 steps. ``rep`` from scratch is not asserted here: with the same seed
+   its error grew to 18.7 m on one 2-core host and fell to 2.0 m on another
+   (AVX512, different rounding), so at this scale it is erratic rather than
+   always failing (as at lr 1e-3, where it converged in one of two runs).
 3. The multi-view term fixes depth directly: ``ang+multi`` brings the median error
    well below its starting value.
 """
@@ -121,18 +122,16 @@ def test_multiview_term_recovers_the_scene_coordinates(wall: BoxScene, tmp_path:
 
 
 @pytest.mark.slow
-def test_ang_brings_the_3d_error_below_its_start_where_rep_raises_it(tmp_path: Path) -> None:
+def test_ang_brings_the_3d_error_below_its_start(tmp_path: Path) -> None:
     box = build_box_scene(
         tmp_path / "wall", width=160, height=120, train_per_sequence=6, spread=1.0, facing=0.0
     )
     _, start = run(box, tmp_path / "start", "ang", 1, height=120)
     run(box, tmp_path / "ang", "ang", 4000, height=120, snapshots=4)
-    run(box, tmp_path / "rep", "rep", 4000, height=120, snapshots=4)
-    ang, rep = error_curve(box, tmp_path / "ang"), error_curve(box, tmp_path / "rep")
+    ang = error_curve(box, tmp_path / "ang")
     print(f"median 3D error (m): start {start:.2f}")
     print("ang at 1000/2000/3000/4000 steps: " + ", ".join(f"{e:.2f}" for e in ang))
-    print("rep at 1000/2000/3000/4000 steps: " + ", ".join(f"{e:.2f}" for e in rep))
-    # measured (2 threads): start 2.70; ang 4.09, 2.28, 1.94, 1.88; rep 13.3, 16.4, 18.3, 18.7
+    # measured (2 threads): start 2.70; ang 4.09, 2.28, 1.94, 1.88 on one host and
+    # 4.03, 2.24, 1.91, 1.85 (AVX512 host)
     assert ang[-1] < 0.85 * start  # below the random start's error
     assert ang[-1] < 0.5 * ang[0]  # after the early run-away, it falls
-    assert rep[-1] > 2 * start and rep[-1] > rep[0]  # rep from scratch drifts away instead
