@@ -178,11 +178,13 @@ def test_the_input_height_follows_the_scenes_keypoints_per_cell(tmp_path: Path) 
     assert sampler["image_height"] == 24 and sampler["crop_size"] == [32, 24]
     assert not sampler["height_from_scene"]  # consumed: a resume keeps 24
     assert stored["result"]["input_height"] == halve.describe()
-    again = build_config(sparse.path, tmp_path / "run", resume=True, iterations=5)
-    assert train(again).iteration == 5
-    named = build_config(  # the recipe named again resolves to the same height
-        sparse.path, tmp_path / "run", recipe="fast", resume=True, iterations=6,
+    named = build_config(  # the recipe named again: the same height, a whole-run warm start
+        sparse.path, tmp_path / "run", recipe="fast", resume=True, iterations=5,
         loss="ang+multi", arch="tiny", image_height=48, height_from_scene=True,
-        crop_size=(40, 32), warmup_iterations=1, warm_iterations=3, log_every=1, threads=1,
+        crop_size=(40, 32), warmup_iterations=1, log_every=1, threads=1,
     )  # fmt: skip
-    assert train(named).image_size == (32, 24)
+    assert named.losses.warm_iterations == 5
+    resumed = train(named)
+    assert resumed.image_size == (32, 24) and resumed.iteration == 5
+    again = build_config(sparse.path, tmp_path / "run", resume=True, iterations=6)
+    assert train(again).iteration == 6

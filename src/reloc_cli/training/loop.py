@@ -274,6 +274,11 @@ def resolve_scene_height(
     return dataclasses.replace(config, **changes), choice
 
 
+def _warm_start_spans_run(config: TrainConfig) -> bool:
+    """The triangulated warm start runs for the whole schedule (as in ``fast``)."""
+    return 0 < config.optim.iterations <= config.losses.warm_iterations
+
+
 def _restore(run: TrainingRun) -> None:
     payload = ckpt.read_checkpoint(run.checkpoint_file, map_location="cpu")
     stored = TrainConfig.from_dict(payload["config"])
@@ -282,6 +287,12 @@ def _restore(run: TrainingRun) -> None:
     stored_batch, batch = stored.sampler.batch_size, run.config.sampler.batch_size
     if check_resume(stored_world, stored_batch, run.ranks, batch, run.checkpoint_file):
         changed.remove("batch_size")  # the same global batch on another number of processes
+    if (
+        "warm_iterations" in changed
+        and _warm_start_spans_run(stored)
+        and _warm_start_spans_run(run.config)
+    ):
+        changed.remove("warm_iterations")  # a whole-run warm start stays one for a longer run
     if changed:
         raise ConfigError(
             f"cannot resume with other options than the run was started with: "
