@@ -181,6 +181,11 @@ def test_time_budget_ends_training_on_time(box: BoxScene, tmp_path: Path) -> Non
     assert 2.0 <= result.wall_s < 10.0
     stored = json.loads((tmp_path / "run" / "config.json").read_text())
     assert stored["result"]["iterations_done"] == result.iteration
+    # the stages follow the time budget: shares of it, not the nominal 10**6 steps
+    assert stored["result"]["loss_terms"] == [
+        {"term": "single", "what": stored["result"]["loss_terms"][0]["what"], "weight": 1.0,
+         "share_of_run": [0.0, 1.0]}
+    ]  # fmt: skip
 
 
 def test_progressive_resizing_samples_whole_coarse_images_first(box: BoxScene) -> None:

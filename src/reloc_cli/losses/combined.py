@@ -406,9 +406,22 @@ class LossPlan:
                 )
         return tuple(planned)
 
-    def records(self) -> list[dict[str, object]]:
-        """config.json's ``loss_terms``: term, what, weight, iterations [first, last)."""
-        return [t.record() for t in self.terms]
+    def records(self, time_budget: bool = False) -> list[dict[str, object]]:
+        """config.json's ``loss_terms``: term, what, weight, ``share_of_run`` [first, last)
+        as fractions of the schedule, and iterations [first, last). With ``time_budget``
+        (a ``--minutes`` run, whose stages follow wall time) the step numbers are only
+        nominal, so they are left out and the shares are of the time budget."""
+        records = []
+        for t in self.terms:
+            record = t.record()
+            record["share_of_run"] = [
+                round(t.first / self.iterations, 4),
+                round(t.last / self.iterations, 4),
+            ]
+            if time_budget:
+                del record["iterations"]
+            records.append(record)
+        return records
 
 
 def compute_loss(

@@ -481,7 +481,7 @@ def _result_summary(run: TrainingRun, result: TrainResult) -> dict:
         "iterations_done": result.iteration,
         "train_seconds": round(run.train_seconds + run.elapsed_s, 3),
         "precision": result.precision,
-        "loss_terms": run.plan.records(),
+        "loss_terms": run.plan.records(time_budget=run.config.optim.minutes is not None),
         "interrupted": result.interrupted,
     }
     if run.best is not None:
