@@ -16,19 +16,14 @@ Prints one line per set: cells, median error, shares within 5 / 10 / 20 cm.
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
 import numpy as np
 import torch
+from val_run import load_val_run, run_parser
 
 from reloc_cli.data.images import load_frame_rgb
 from reloc_cli.evaluation.scene_coords import true_cell_coordinates
 from reloc_cli.localization.localize import prepare_image
-from reloc_cli.scene.io import load_scene
-from reloc_cli.training.checkpoint import load_inference_model
 from reloc_cli.training.sampler import FrameSampler, SamplerOptions
-from reloc_cli.training.validation import validation_frames
 
 
 def _errors_and_keypoint_mask(model, frame, covis, image_height):
@@ -57,18 +52,11 @@ def _line(name: str, errs: list[np.ndarray]) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("checkpoint", type=Path)
-    parser.add_argument("scene", type=Path)
-    parser.add_argument("--val-frames", type=int, default=20)
+    parser = run_parser(__doc__)
     parser.add_argument("--train-stride", type=int, default=5)
-    parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    device = torch.device("cpu")
-    model = load_inference_model(args.checkpoint, device)
-    scene = load_scene(args.scene)
-    val = validation_frames(scene, args.val_frames)
+    run = load_val_run(args)
+    model, scene, val, device = run.model, run.scene, run.val_index, run.device
     held = set(val.tolist())
     train = [int(f) for f in scene.split_indices("train") if int(f) not in held]
     sampler = FrameSampler(

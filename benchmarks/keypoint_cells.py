@@ -14,37 +14,27 @@ the cells holding a keypoint. Prints 5cm/5° and median errors per set.
 
 from __future__ import annotations
 
-import argparse
-from pathlib import Path
-
 import cv2
 import numpy as np
 import torch
+from val_run import load_val_run, run_parser
 
 from reloc_cli.data.images import load_frame_rgb
 from reloc_cli.geometry import pose_errors
 from reloc_cli.grid import cell_centres_pixels_np
 from reloc_cli.localization.localize import prepare_image
 from reloc_cli.losses.multiview import sample_at_keypoints
-from reloc_cli.scene.io import load_scene
 from reloc_cli.solver.base import SolverOptions, solve_pose
-from reloc_cli.training.checkpoint import load_inference_model
-from reloc_cli.training.validation import validation_frames
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("checkpoint", type=Path)
-    parser.add_argument("scene", type=Path)
-    parser.add_argument("--val-frames", type=int, default=20)
+    parser = run_parser(__doc__)
     parser.add_argument("--thresholds", default="10,5")
-    parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    model = load_inference_model(args.checkpoint, torch.device("cpu"))
-    scene = load_scene(args.scene)
+    run = load_val_run(args)
+    model, scene = run.model, run.scene
     sift = cv2.SIFT_create(nfeatures=2000)
-    frames = [scene.frames[int(f)] for f in validation_frames(scene, args.val_frames)]
+    frames = [scene.frames[int(f)] for f in run.val_index]
     sets = []
     for frame in frames:
         native = load_frame_rgb(frame)

@@ -14,17 +14,13 @@ validation, as issue 15 asks, rather than by the test split.
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import time
-from pathlib import Path
 
-import torch
+from val_run import load_val_run, run_parser
 
-from reloc_cli.scene.io import load_scene
 from reloc_cli.solver.base import SolverOptions
-from reloc_cli.training.checkpoint import load_inference_model
-from reloc_cli.training.validation import Validator, validation_frames
+from reloc_cli.training.validation import Validator
 
 
 def _numbers(text: str, kind: type) -> list:
@@ -32,21 +28,15 @@ def _numbers(text: str, kind: type) -> list:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    parser.add_argument("checkpoint", type=Path)
-    parser.add_argument("scene", type=Path)
-    parser.add_argument("--val-frames", type=int, default=20)
+    parser = run_parser(__doc__)
     parser.add_argument("--thresholds", default="2,3,5,7.5,10,15")
     parser.add_argument("--hypotheses", default="256")
     parser.add_argument("--refine-rounds", default="8")
     parser.add_argument("--seeds", type=int, default=1, help="RANSAC seeds per setting")
-    parser.add_argument("--threads", type=int, default=2)
     args = parser.parse_args()
-    torch.set_num_threads(args.threads)
-    device = torch.device("cpu")
-    model = load_inference_model(args.checkpoint, device)
-    scene = load_scene(args.scene)
-    frames = [scene.frames[int(f)] for f in validation_frames(scene, args.val_frames)]
+    run = load_val_run(args)
+    model, device = run.model, run.device
+    frames = [run.scene.frames[int(f)] for f in run.val_index]
     print(
         f"{args.checkpoint}: input height {model.image_height}, "
         f"{len(frames)} validation frames, {args.seeds} RANSAC seed(s) per setting"

@@ -606,9 +606,7 @@ def summary_table(result: TrainResult) -> Table:
         ),
     ]
     if result.input_note:
-        rows.append(
-            ("input height", f"{result.input_note} (--recipe fast; --image-height fixes it)")
-        )
+        rows.append(("input height", f"{result.input_note} (--image-height fixes it)"))
     if "loss" in m:
         rows.append(("final loss", f"{m['loss']:.4g}"))
     if "valid_share" in m:

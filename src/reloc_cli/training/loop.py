@@ -38,7 +38,6 @@ import torch
 from reloc_cli.atomic import atomic_path
 from reloc_cli.devices import resolve_memory_format, resolve_precision
 from reloc_cli.errors import CheckpointError, ConfigError, TrainingDiverged
-from reloc_cli.grid import input_size
 from reloc_cli.losses.combined import LossOptions, LossPlan, compute_loss
 from reloc_cli.model.networks import CoordinateNet, build_network, count_parameters
 from reloc_cli.progress import SILENT, ProgressSink, running
@@ -58,7 +57,7 @@ from reloc_cli.training.metrics_log import MetricsWindow, append_metrics, trunca
 from reloc_cli.training.process import deferred_sigint, torch_threads
 from reloc_cli.training.run_folder import RunFolder
 from reloc_cli.training.sampler import FrameSampler, StagedSampler
-from reloc_cli.training.scene_defaults import HeightChoice, choose_image_height
+from reloc_cli.training.scene_defaults import HeightChoice, resolve_scene_height
 from reloc_cli.training.schedule import learning_rate
 from reloc_cli.training.timing import PhaseClock
 from reloc_cli.training.validation import ValidationResult, Validator, validation_frames
@@ -250,28 +249,6 @@ def setup_run(
         _restore(run)
     run.model = ranks.wrap(net, device)
     return run
-
-
-def resolve_scene_height(
-    config: TrainConfig, scene: SceneData
-) -> tuple[TrainConfig, HeightChoice | None]:
-    """``config`` with ``height_from_scene`` applied (``scene_defaults``): the chosen
-    height as ``image_height``, crops no larger than the images, and the flag off (so
-    the stored config is final: a resume as started, or with the recipe named again,
-    resolves to what the checkpoint holds)."""
-    sampler = config.sampler
-    train = scene.split_indices("train")
-    if not sampler.height_from_scene or len(train) == 0:
-        return config, None
-    choice = choose_image_height(scene, train, sampler.image_height)
-    changes: dict = {"image_height": choice.height, "height_from_scene": False}  # consumed
-    if sampler.crop_size is not None:
-        first = scene.frames[int(train[0])]
-        width, height = input_size(first.width, first.height, choice.height)
-        changes["crop_size"] = (min(sampler.crop_size[0], width), min(sampler.crop_size[1], height))
-    if sampler.coarse_height is not None and sampler.coarse_height >= choice.height:
-        changes["coarse_height"] = None
-    return dataclasses.replace(config, **changes), choice
 
 
 def _warm_start_spans_run(config: TrainConfig) -> bool:
@@ -486,8 +463,8 @@ def _result_summary(run: TrainingRun, result: TrainResult) -> dict:
     }
     if run.best is not None:
         summary["best_validation"] = run.best.to_metrics()
-    if run.height_choice is not None:
-        summary["input_height"] = run.height_choice.describe()
+    if result.input_note is not None:
+        summary["input_height"] = result.input_note
     return summary
 
 

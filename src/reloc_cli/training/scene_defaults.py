@@ -4,12 +4,12 @@
 recipe). The multi-view term (Eq. 4) and the warm start train the output cells
 that hold a corresponded keypoint (Eq. 4's P*); the other cells (P-) get only the
 single-view angle term, which fixes their rays but not their depth, and a small
-share of the gradient. On hololens-cafe (509 corresponded keypoints per frame,
-about 0.4 per output cell at 240 px) the ``fast`` recipe at 240 px left the P-
+share of the gradient. On hololens-cafe (508 corresponded keypoints per frame,
+0.38 per output cell at 240 px) the ``fast`` recipe at 240 px left the P-
 cells of its own training frames at a median 56 cm from the truth after 15
 minutes, the P* cells at 14 cm; at 120 px (about 1.5 keypoints per cell) 30 cm and
 9 cm, and the validation poses were closer (docs/results.md). The demo scene has
-about 2200 per frame, 1.8 per cell at 240 px.
+2207 per frame, 1.84 per cell at 240 px.
 
 The rule: train at the recipe's height H unless the training frames hold fewer
 than ``MIN_KEYPOINTS_PER_CELL`` corresponded keypoints per output cell there (mean
@@ -19,16 +19,21 @@ of 8). Two heights only: those are the ones measured.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from reloc_cli.grid import OUTPUT_STRIDE, input_size
 from reloc_cli.scene.data import SceneData
 
+if TYPE_CHECKING:
+    from reloc_cli.training.config import TrainConfig
+
 MIN_KEYPOINTS_PER_CELL = 1.0
 """Fewer corresponded keypoints per output cell than this at the recipe's height
-halves it (between hololens-cafe's 0.4 and the demo's 1.8)."""
+halves it (between hololens-cafe's 0.38 and the demo's 1.84)."""
 
 
 @dataclass(frozen=True)
@@ -72,3 +77,25 @@ def choose_image_height(scene: SceneData, train_index: np.ndarray, height: int) 
     if per_cell < MIN_KEYPOINTS_PER_CELL:
         chosen = max(OUTPUT_STRIDE, (height // 2) // OUTPUT_STRIDE * OUTPUT_STRIDE)
     return HeightChoice(chosen, per_frame, per_cell, height)
+
+
+def resolve_scene_height(
+    config: TrainConfig, scene: SceneData
+) -> tuple[TrainConfig, HeightChoice | None]:
+    """``config`` with ``height_from_scene`` applied (the module docstring): the chosen
+    height as ``image_height``, crops no larger than the images, and the flag off (so
+    the stored config is final: a resume as started, or with the recipe named again,
+    resolves to what the checkpoint holds)."""
+    sampler = config.sampler
+    train = scene.split_indices("train")
+    if not sampler.height_from_scene or len(train) == 0:
+        return config, None
+    choice = choose_image_height(scene, train, sampler.image_height)
+    changes: dict = {"image_height": choice.height, "height_from_scene": False}  # consumed
+    if sampler.crop_size is not None:
+        first = scene.frames[int(train[0])]
+        width, height = input_size(first.width, first.height, choice.height)
+        changes["crop_size"] = (min(sampler.crop_size[0], width), min(sampler.crop_size[1], height))
+    if sampler.coarse_height is not None and sampler.coarse_height >= choice.height:
+        changes["coarse_height"] = None
+    return dataclasses.replace(config, **changes), choice
