@@ -10,6 +10,9 @@ import pytest
 import torch
 
 from reloc_cli.errors import ConfigError
+from reloc_cli.grid import cell_centres_pixels
+from reloc_cli.losses.batch import MultiViewTargets
+from reloc_cli.losses.multiview import multiview_terms
 from reloc_cli.losses.reprojection import pixel_rays, with_proxy_depth
 from reloc_cli.training.config import TrainConfig, build_config, parse_milestones
 from reloc_cli.training.diagnostics import prediction_diagnostics, scene_scale
@@ -110,6 +113,51 @@ def test_proxy_depth_pulls_only_invalid_points_to_the_ray() -> None:
     expected_behind = float((pts[1] - ray[1] * 2.5).abs().sum()) * 100.0 / 2.5
     assert float(out[1]) == pytest.approx(expected_behind)
     assert float(out[2]) == pytest.approx(float((pts[2] - ray[2] * 2.5).abs().sum()) * 40.0)
+
+
+def test_a_tight_proxy_bound_pulls_drift_that_the_default_leaves() -> None:
+    """--proxy-bound 3 makes 3.5x or 0.25x the proxy depth invalid; the default 50 does not."""
+    K = torch.tensor([[100.0, 0.0, 50.0], [0.0, 100.0, 40.0], [0.0, 0.0, 1.0]])
+    xy = torch.tensor([[10.0, 20.0], [60.0, 30.0], [50.0, 40.0]])
+    ray = pixel_rays(xy, K)
+    pts = torch.stack([ray[0] * 2.5 * 2.9, ray[1] * 2.5 * 3.5, ray[2] * 2.5 * 0.25])
+    base = torch.tensor([1.0, 2.0, 3.0])
+    loose = with_proxy_depth(base, pts, xy, K, proxy_depth=2.5)
+    torch.testing.assert_close(loose, base)
+    tight = with_proxy_depth(base, pts, xy, K, proxy_depth=2.5, max_depth_factor=3.0)
+    assert float(tight[0]) == 1.0  # 2.9x: inside the band
+    for i in (1, 2):
+        expected = float((pts[i] - ray[i] * 2.5).abs().sum()) * 100.0 / 2.5
+        assert float(tight[i]) == pytest.approx(expected)
+
+
+def test_a_proxy_bound_of_one_or_less_is_refused() -> None:
+    with pytest.raises(ConfigError, match="--proxy-bound must exceed 1, got 1.0"):
+        TrainConfig(scene_path=Path("s.h5"), out_dir=Path("r"), proxy_bound=1.0)
+    c = TrainConfig(scene_path=Path("s.h5"), out_dir=Path("r"), proxy_bound=3.0)
+    assert c.losses.proxy_bound == 3.0
+
+
+def test_the_proxy_bound_reaches_the_keypoint_cells_of_the_multiview_term() -> None:
+    """Eq. 4's own-view term of a cell with a keypoint is bounded too, not only P^-."""
+    K = torch.tensor([[40.0, 0.0, 16.0], [0.0, 40.0, 8.0], [0.0, 0.0, 1.0]], dtype=torch.float64)
+    h, w = 2, 4
+    xy = cell_centres_pixels(h, w, dtype=torch.float64)
+    rays = pixel_rays(xy, K)
+    far = (rays * 10.0).T.reshape(3, h, w)  # 4x the proxy depth of 2.5, on the rays
+    targets = MultiViewTargets(
+        kp_xy_K2=xy[:1],
+        other_cam_from_world_K44=torch.eye(4, dtype=torch.float64)[None],
+        other_K_K33=K[None],
+        other_xy_K2=xy[:1],
+    )
+    I4 = torch.eye(4, dtype=torch.float64)
+    _, multi_loose = multiview_terms(far, K, I4, targets, proxy_depth=2.5)
+    single, multi = multiview_terms(far, K, I4, targets, proxy_depth=2.5, proxy_bound=3.0)
+    assert float(multi_loose) < 1e-9  # on its ray in both views: no angle error
+    pull = float((rays[0] * 10.0 - rays[0] * 2.5).abs().sum()) * 40.0 / 2.5
+    assert float(multi) == pytest.approx(pull / (h * w))
+    assert float(single) > 0
 
 
 def test_diagnostics_see_depth_and_extent(box: BoxScene) -> None:

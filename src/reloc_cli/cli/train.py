@@ -242,6 +242,15 @@ def register(app: typer.Typer) -> None:
                 f"scene's triangulated points). {_default('proxy_depth')}",
             ),
         ] = None,
+        proxy_bound: Annotated[
+            float | None,
+            typer.Option(
+                "--proxy-bound",
+                help="With --proxy-depth: predictions nearer than the proxy depth over this "
+                "factor or beyond this factor of it count as invalid (50 catches runaways; "
+                f"2-3 is a depth prior from the scene). {_default('proxy_bound')}",
+            ),
+        ] = None,
         init_depth: Annotated[
             float | None,
             typer.Option(
@@ -429,6 +438,7 @@ def register(app: typer.Typer) -> None:
             grad_clip_norm=grad_clip_norm,
             rep_init_handling=rep_init_handling,
             proxy_depth=proxy_depth,
+            proxy_bound=proxy_bound,
             warmup_iterations=warmup_iterations,
             batch_size=batch_size,
             crop_size=parse_crop_size(crop_size),

@@ -78,10 +78,15 @@ class LossOptions:
     errors clamped at 100 px, gradients at 500 px/m) or ``dsacstar`` (DSAC*: invalid
     predictions pulled to their constant-depth targets)."""
     proxy_depth: float | str | None = None
-    """Not in the paper (None: off): pull invalid predictions of the single-view angle
-    term (camera z < 0.1 m or beyond 50x this depth) to this depth (metres) on their rays
+    """Not in the paper (None: off): pull invalid predictions of the angle terms (camera
+    z < 0.1 m or outside ``proxy_bound`` times this depth either way) to this depth
+    (metres) on their rays
     (``reprojection.with_proxy_depth``); ``auto``: the median depth of the scene's
     triangulated points, set by ``for_scene`` before the loss is computed."""
+    proxy_bound: float = 50.0
+    """With ``proxy_depth``: a prediction is invalid beyond this factor of the proxy depth
+    or nearer than the proxy depth over it (and below 0.1 m). 50 (DSAC*'s spirit) only
+    catches a runaway; 2-3 acts as a depth prior from the scene on drift along the rays."""
     init_iterations: int | None = None
     """rep+init: steps of the constant-depth stage 'init'; None: a third of the run."""
     warm_iterations: int = 0
@@ -117,6 +122,8 @@ class LossOptions:
                 ) from None
         if self.proxy_depth not in (None, "auto") and not self.proxy_depth > 0:  # type: ignore[operator]
             raise ConfigError(f"proxy_depth must be positive or None, got {self.proxy_depth}")
+        if not self.proxy_bound > 1.0:
+            raise ConfigError(f"proxy_bound must exceed 1, got {self.proxy_bound}")
         if self.init_iterations is not None and self.init_iterations < 0:
             raise ConfigError(f"init_iterations must be >= 0, got {self.init_iterations}")
         if self.warm_iterations < 0:
@@ -202,6 +209,7 @@ class _Step:
                 targets[b],
                 options.angle_eps,
                 options.proxy_depth,  # type: ignore[arg-type]  # a number: compute_loss checks
+                options.proxy_bound,
             )
             for b in range(len(targets))
         ]
@@ -237,7 +245,10 @@ def _ang(s: _Step) -> Tensor:
     per_cell = angle_loss(s.pred_cam_BN3, s.xy_N2, s.K_B133, s.options.angle_eps)
     depth = s.options.proxy_depth
     if depth is not None:
-        per_cell = with_proxy_depth(per_cell, s.pred_cam_BN3, s.xy_N2, s.K_B133, depth)  # type: ignore[arg-type]
+        per_cell = with_proxy_depth(
+            per_cell, s.pred_cam_BN3, s.xy_N2, s.K_B133, depth,  # type: ignore[arg-type]
+            max_depth_factor=s.options.proxy_bound,
+        )  # fmt: skip
     return per_cell.mean()
 
 

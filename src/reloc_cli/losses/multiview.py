@@ -71,11 +71,14 @@ def multiview_terms(
     targets: MultiViewTargets | None,
     eps: float = 1e-6,
     proxy_depth: float | None = None,
+    proxy_bound: float = 50.0,
 ) -> tuple[Tensor, Tensor]:
     """(single, multi) of Eq. 4 for one image, both already divided by h*w.
 
-    proxy_depth: if set, invalid predictions of the single-view sum are pulled to that
-    depth on their rays (``reprojection.with_proxy_depth``; not in the paper).
+    proxy_depth: if set, invalid predictions (camera z outside [proxy_depth /
+    proxy_bound, proxy_bound * proxy_depth], or below 0.1 m) are pulled to that depth on
+    their rays (``reprojection.with_proxy_depth``; not in the paper): in the single-view
+    sum and in the own-view term of the cells with a keypoint.
 
     pred_world_3hw: world scene coordinates of the image; K_33 its intrinsics
     (of the network input); cam_from_world_44 its ground-truth pose; targets
@@ -87,7 +90,9 @@ def multiview_terms(
     pred_cam_N3 = transform_points(cam_from_world_44, pred_world_3hw.reshape(3, -1).T)
     per_cell = angle_loss(pred_cam_N3, xy_N2, K_33, eps)
     if proxy_depth is not None:
-        per_cell = with_proxy_depth(per_cell, pred_cam_N3, xy_N2, K_33, proxy_depth)
+        per_cell = with_proxy_depth(
+            per_cell, pred_cam_N3, xy_N2, K_33, proxy_depth, max_depth_factor=proxy_bound
+        )
     zero = per_cell.new_zeros(())
     if targets is None or targets.kp_xy_K2.shape[0] == 0:
         return per_cell.sum() / (h * w), zero
@@ -102,7 +107,12 @@ def multiview_terms(
     single = per_cell[free].sum() / (h * w)
 
     pred_kp_world_K3 = sample_at_keypoints(pred_world_3hw, kp_xy)
-    own = angle_loss(transform_points(cam_from_world_44, pred_kp_world_K3), kp_xy, K_33, eps)
+    pred_kp_cam_K3 = transform_points(cam_from_world_44, pred_kp_world_K3)
+    own = angle_loss(pred_kp_cam_K3, kp_xy, K_33, eps)
+    if proxy_depth is not None:
+        own = with_proxy_depth(
+            own, pred_kp_cam_K3, kp_xy, K_33, proxy_depth, max_depth_factor=proxy_bound
+        )
     other_from_world = targets.other_cam_from_world_K44[keep].to(dtype)
     pred_kp_other = transform_points(other_from_world, pred_kp_world_K3[:, None])[:, 0]
     other_xy, other_K = targets.other_xy_K2[keep].to(dtype), targets.other_K_K33[keep]

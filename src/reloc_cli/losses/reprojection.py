@@ -121,16 +121,19 @@ def with_proxy_depth(
 ) -> Tensor:
     """Replace the loss of invalid predictions by a pull to a proxy point (not in the paper).
 
-    Invalid: camera z below ``min_depth`` or beyond ``max_depth_factor * proxy_depth``
-    (a prediction that ran away along its ray). Such a point scores
-    ``(f / proxy_depth) * ||X_cam - ray * proxy_depth||_1``, its L1 distance in metres to
-    the point at depth ``proxy_depth`` on its pixel's ray, in pixels at that depth
-    (f = sqrt(fx fy)), so the pull weighs like the reprojection terms around it. This is
-    DSAC*'s handling of invalid predictions with a scene depth instead of a constant;
-    ``proxy_depth`` comes from the scene (the median depth of `prepare`'s points).
+    Invalid: camera z below ``max(min_depth, proxy_depth / max_depth_factor)`` or beyond
+    ``max_depth_factor * proxy_depth`` (a prediction behind the camera, or one that ran
+    along its ray out of the band of depths the scene can have; the default factor 50
+    only catches a runaway, a factor of 2-3 is a depth prior from the scene). Such a
+    point scores ``(f / proxy_depth) * ||X_cam - ray * proxy_depth||_1``, its L1 distance
+    in metres to the point at depth ``proxy_depth`` on its pixel's ray, in pixels at that
+    depth (f = sqrt(fx fy)), so the pull weighs like the reprojection terms around it.
+    This is DSAC*'s handling of invalid predictions with a scene depth instead of a
+    constant; ``proxy_depth`` comes from the scene (the median depth of `prepare`'s points).
     """
     z = pred_cam_N3[..., 2]
-    invalid = (z < min_depth) | (z > max_depth_factor * proxy_depth)
+    lowest = max(min_depth, proxy_depth / max_depth_factor)
+    invalid = (z < lowest) | (z > max_depth_factor * proxy_depth)
     target = pixel_rays(target_xy_N2, K) * proxy_depth
     f = torch.sqrt(K[..., 0, 0] * K[..., 1, 1])
     pull = (pred_cam_N3 - target).abs().sum(-1) * (f / proxy_depth)

@@ -388,6 +388,7 @@ def validate(c: SimpleNamespace) -> None:
         c.proxy_depth is None or c.proxy_depth == "auto" or _positive_number(str(c.proxy_depth)),
         f"--proxy-depth must be auto or a positive number of metres, got {c.proxy_depth!r}",
     )
+    _require(c.proxy_bound > 1.0, f"--proxy-bound must exceed 1, got {c.proxy_bound}")
     _require(
         c.rep_init_handling in ("dsacpp", "dsacstar"),
         f"--rep-init-handling must be dsacpp or dsacstar, got {c.rep_init_handling!r}",
