@@ -15,7 +15,9 @@ Usage: python benchmarks/time_to_accuracy.py [--scene scene.h5] [--out tta/]
 
 A recipe name is `paper`, `fast`, or a variant: `fast-paper-losses` is the fast
 recipe without its triangulated warm start (the paper's losses alone, with the fast
-recipe's input and optimiser). ``--schedule time`` (the default) gives every recipe
+recipe's input and optimiser); `fast-paper-losses-bound` adds the scene's depth band
+(`--proxy-depth auto --proxy-bound 3`, not in the paper: a prior of one number from
+the SfM points, no per-point supervision) at lr 3e-4. ``--schedule time`` (the default) gives every recipe
 the time budget as its schedule (``--minutes``: lr decay over wall time), ``steps``
 keeps each recipe's own --iterations schedule and stops it after --minutes.
 The scene may be any prepared scene with test depth (the synthetic demo's or
@@ -72,7 +74,13 @@ def per_recipe(spec: str, recipe: str) -> int:
     return int(values[recipe])
 
 
-VARIANTS = {"fast-paper-losses": ("fast", {"warm_iterations": 0})}
+VARIANTS = {
+    "fast-paper-losses": ("fast", {"warm_iterations": 0}),
+    "fast-paper-losses-bound": (
+        "fast",
+        {"warm_iterations": 0, "proxy_depth": "auto", "proxy_bound": 3.0, "lr": 3e-4},
+    ),
+}
 """Recipe variants: name -> (recipe, options)."""
 
 
