@@ -132,7 +132,7 @@ def test_a_tight_proxy_bound_pulls_drift_that_the_default_leaves() -> None:
 
 
 def test_a_proxy_bound_of_one_or_less_is_refused() -> None:
-    with pytest.raises(ConfigError, match="--proxy-bound must exceed 1, got 1.0"):
+    with pytest.raises(ConfigError, match=r"--proxy-bound must exceed 1, got 1\.0"):
         TrainConfig(scene_path=Path("s.h5"), out_dir=Path("r"), proxy_bound=1.0)
     c = TrainConfig(scene_path=Path("s.h5"), out_dir=Path("r"), proxy_bound=3.0)
     assert c.losses.proxy_bound == 3.0
