@@ -22,10 +22,10 @@ import torch
 from val_run import load_val_run, run_parser
 
 from reloc_cli.data.images import load_frame_rgb
-from reloc_cli.geometry import pose_errors
 from reloc_cli.grid import OUTPUT_STRIDE, cell_centres_pixels_np
 from reloc_cli.localization.localize import prepare_image
-from reloc_cli.solver.base import SolverOptions, solve_pose
+from reloc_cli.solver.base import SolverOptions
+from reloc_cli.training.validation import solve_and_score
 
 OFFSETS = {
     "plain": [(0, 0)],
@@ -69,21 +69,11 @@ def main() -> None:
             )
         cells = []
         for seed in range(args.seeds):
-            t, r = [], []
-            for i, frame in enumerate(frames):
-                xy, xyz = per_frame[i]
-                rng = np.random.default_rng([seed, i])
-                est = solve_pose(xy, xyz, prepared[i][1], options, rng)
-                if not est.ok or est.cam_from_world is None:
-                    t.append(np.inf)
-                    r.append(np.inf)
-                    continue
-                te, re = pose_errors(est.cam_from_world, frame.cam_from_world)
-                t.append(te)
-                r.append(re)
-            t_arr, r_arr = np.array(t), np.array(r)
-            share = 100 * np.mean((t_arr <= 0.05) & (r_arr <= 5.0))
-            cells.append(f"{share:4.0f}% {100 * np.median(t_arr):5.1f}cm {np.median(r_arr):4.2f}°")
+            res = solve_and_score(per_frame, [K for _, K in prepared], frames, options, seed)
+            cells.append(
+                f"{100 * res.within_5cm_5deg:4.0f}% {100 * res.median_t_m:5.1f}cm "
+                f"{res.median_r_deg:4.2f}°"
+            )
         print(f"{name:22s} " + " | ".join(cells), flush=True)
 
 

@@ -1,5 +1,6 @@
 """Shared by the benchmarks that study a trained run on its own validation split
-(cell_errors, keypoint_cells, solver_settings): the common arguments and loading.
+(cell_errors, keypoint_cells, shifted_inputs, solver_settings): the common arguments
+and loading.
 
 Run those scripts as ``python benchmarks/NAME.py``: this folder is then first on
 the import path.

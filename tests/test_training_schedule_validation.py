@@ -124,7 +124,7 @@ def test_a_tight_proxy_bound_pulls_drift_that_the_default_leaves() -> None:
     base = torch.tensor([1.0, 2.0, 3.0])
     loose = with_proxy_depth(base, pts, xy, K, proxy_depth=2.5)
     torch.testing.assert_close(loose, base)
-    tight = with_proxy_depth(base, pts, xy, K, proxy_depth=2.5, max_depth_factor=3.0)
+    tight = with_proxy_depth(base, pts, xy, K, proxy_depth=2.5, bound=3.0)
     assert float(tight[0]) == 1.0  # 2.9x: inside the band
     for i in (1, 2):
         expected = float((pts[i] - ray[i] * 2.5).abs().sum()) * 100.0 / 2.5

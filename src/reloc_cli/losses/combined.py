@@ -247,7 +247,7 @@ def _ang(s: _Step) -> Tensor:
     if depth is not None:
         per_cell = with_proxy_depth(
             per_cell, s.pred_cam_BN3, s.xy_N2, s.K_B133, depth,  # type: ignore[arg-type]
-            max_depth_factor=s.options.proxy_bound,
+            bound=s.options.proxy_bound,
         )  # fmt: skip
     return per_cell.mean()
 

@@ -91,7 +91,7 @@ def multiview_terms(
     per_cell = angle_loss(pred_cam_N3, xy_N2, K_33, eps)
     if proxy_depth is not None:
         per_cell = with_proxy_depth(
-            per_cell, pred_cam_N3, xy_N2, K_33, proxy_depth, max_depth_factor=proxy_bound
+            per_cell, pred_cam_N3, xy_N2, K_33, proxy_depth, bound=proxy_bound
         )
     zero = per_cell.new_zeros(())
     if targets is None or targets.kp_xy_K2.shape[0] == 0:
@@ -110,9 +110,7 @@ def multiview_terms(
     pred_kp_cam_K3 = transform_points(cam_from_world_44, pred_kp_world_K3)
     own = angle_loss(pred_kp_cam_K3, kp_xy, K_33, eps)
     if proxy_depth is not None:
-        own = with_proxy_depth(
-            own, pred_kp_cam_K3, kp_xy, K_33, proxy_depth, max_depth_factor=proxy_bound
-        )
+        own = with_proxy_depth(own, pred_kp_cam_K3, kp_xy, K_33, proxy_depth, bound=proxy_bound)
     other_from_world = targets.other_cam_from_world_K44[keep].to(dtype)
     pred_kp_other = transform_points(other_from_world, pred_kp_world_K3[:, None])[:, 0]
     other_xy, other_K = targets.other_xy_K2[keep].to(dtype), targets.other_K_K33[keep]

@@ -117,12 +117,12 @@ def with_proxy_depth(
     K: Tensor,
     proxy_depth: float,
     min_depth: float = 0.1,
-    max_depth_factor: float = 50.0,
+    bound: float = 50.0,
 ) -> Tensor:
     """Replace the loss of invalid predictions by a pull to a proxy point (not in the paper).
 
-    Invalid: camera z below ``max(min_depth, proxy_depth / max_depth_factor)`` or beyond
-    ``max_depth_factor * proxy_depth`` (a prediction behind the camera, or one that ran
+    Invalid: camera z below ``max(min_depth, proxy_depth / bound)`` or beyond
+    ``bound * proxy_depth`` (a prediction behind the camera, or one that ran
     along its ray out of the band of depths the scene can have; the default factor 50
     only catches a runaway, a factor of 2-3 is a depth prior from the scene). Such a
     point scores ``(f / proxy_depth) * ||X_cam - ray * proxy_depth||_1``, its L1 distance
@@ -132,8 +132,8 @@ def with_proxy_depth(
     constant; ``proxy_depth`` comes from the scene (the median depth of `prepare`'s points).
     """
     z = pred_cam_N3[..., 2]
-    lowest = max(min_depth, proxy_depth / max_depth_factor)
-    invalid = (z < lowest) | (z > max_depth_factor * proxy_depth)
+    lowest = max(min_depth, proxy_depth / bound)
+    invalid = (z < lowest) | (z > bound * proxy_depth)
     target = pixel_rays(target_xy_N2, K) * proxy_depth
     f = torch.sqrt(K[..., 0, 0] * K[..., 1, 1])
     pull = (pred_cam_N3 - target).abs().sum(-1) * (f / proxy_depth)

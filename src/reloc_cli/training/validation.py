@@ -133,25 +133,40 @@ class Validator:
                 preds.append(net(batch).double().cpu().numpy())
         net.train(was_training)
         pred_B3hw = np.concatenate(preds)
-        t_errs, r_errs, failed = [], [], 0
         xy_N2 = cell_centres_pixels_np(*pred_B3hw.shape[2:])
-        for i, frame in enumerate(self.frames):
-            rng = np.random.default_rng([self.seed, i])
-            est = solve_pose(xy_N2, pred_B3hw[i].reshape(3, -1).T, self.K_net[i], self.options, rng)
-            if not est.ok or est.cam_from_world is None:
-                failed += 1
-                t_errs.append(math.inf)
-                r_errs.append(math.inf)
-                continue
-            t, r = pose_errors(est.cam_from_world, frame.cam_from_world)
-            t_errs.append(t)
-            r_errs.append(r)
-        t_arr, r_arr = np.array(t_errs), np.array(r_errs)
-        within = float(np.mean((t_arr <= 0.05) & (r_arr <= 5.0))) if len(t_arr) else 0.0
-        return ValidationResult(
-            frames=len(self.frames),
-            within_5cm_5deg=within,
-            median_t_m=float(np.median(t_arr)) if len(t_arr) else math.inf,
-            median_r_deg=float(np.median(r_arr)) if len(r_arr) else math.inf,
-            failed=failed,
-        )
+        correspondences = [(xy_N2, pred.reshape(3, -1).T) for pred in pred_B3hw]
+        return solve_and_score(correspondences, self.K_net, self.frames, self.options, self.seed)
+
+
+def solve_and_score(
+    correspondences: list[tuple[np.ndarray, np.ndarray]],
+    K_net: list[np.ndarray],
+    frames: list[Frame],
+    options: SolverOptions,
+    seed: int,
+) -> ValidationResult:
+    """Solve each frame's pose from its (pixels (N, 2), world points (N, 3)) in the
+    network input with intrinsics K_net, RANSAC seeded by (seed, frame position), and
+    score it against the frame's ground truth."""
+    t_errs, r_errs, failed = [], [], 0
+    for i, frame in enumerate(frames):
+        xy_N2, xyz_N3 = correspondences[i]
+        rng = np.random.default_rng([seed, i])
+        est = solve_pose(xy_N2, xyz_N3, K_net[i], options, rng)
+        if not est.ok or est.cam_from_world is None:
+            failed += 1
+            t_errs.append(math.inf)
+            r_errs.append(math.inf)
+            continue
+        t, r = pose_errors(est.cam_from_world, frame.cam_from_world)
+        t_errs.append(t)
+        r_errs.append(r)
+    t_arr, r_arr = np.array(t_errs), np.array(r_errs)
+    within = float(np.mean((t_arr <= 0.05) & (r_arr <= 5.0))) if len(t_arr) else 0.0
+    return ValidationResult(
+        frames=len(frames),
+        within_5cm_5deg=within,
+        median_t_m=float(np.median(t_arr)) if len(t_arr) else math.inf,
+        median_r_deg=float(np.median(r_arr)) if len(r_arr) else math.inf,
+        failed=failed,
+    )
