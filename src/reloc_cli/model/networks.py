@@ -175,6 +175,12 @@ ARCHS: dict[str, ArchInfo] = {
             lambda: ResidualBody(0.5, norm=True),
         ),
         ArchInfo(
+            "quarter",
+            431_763,
+            "DSAC*-sized FCN at quarter width: 0.43M parameters",
+            lambda: ResidualBody(0.25),
+        ),
+        ArchInfo(
             "tiny",
             108_459,
             "DSAC*-shaped FCN at 1/8 width: 108K parameters (tests, smoke runs)",
