@@ -33,6 +33,7 @@ def test_sizes_match_the_published_networks():
     assert 25.5 < millions["dsacpp"] < 26.5  # DSAC++: about 26M
     assert 6.5 < millions["dsacstar"] < 7.2  # DSAC*: about 6.9M (RGB input here)
     assert 1.6 < millions["half"] < 1.8
+    assert 0.4 < millions["quarter"] < 0.45
     assert millions["tiny"] < 0.2
     for info in ARCHS.values():
         assert f"{info.parameters / 1e6:.1f}M" in info.description or "K param" in info.description

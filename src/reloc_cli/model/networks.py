@@ -177,7 +177,7 @@ ARCHS: dict[str, ArchInfo] = {
         ArchInfo(
             "quarter",
             431_763,
-            "DSAC*-sized FCN at quarter width: 0.43M parameters",
+            "DSAC*-sized FCN at quarter width: 432K parameters",
             lambda: ResidualBody(0.25),
         ),
         ArchInfo(
