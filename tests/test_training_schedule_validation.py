@@ -274,3 +274,56 @@ def test_metrics_window_averages_each_key_over_the_steps_that_report_it() -> Non
     assert means["diag_depth_median_m"] == pytest.approx(2.0)
     window.reset()
     assert window.means() == {} and window.count == 0
+
+
+def test_fast_recipe_caps_its_steps_by_time_unless_a_length_is_asked_for() -> None:
+    scene, out = Path("s.h5"), Path("o")
+    assert build_config(scene, out, recipe="fast").optim.cap_minutes == 14.0
+    assert build_config(scene, out, recipe="fast", iterations=26000).optim.cap_minutes is None
+    assert build_config(scene, out, recipe="fast", minutes=60.0).optim.cap_minutes is None
+    both = build_config(scene, out, recipe="fast", iterations=500, cap_minutes=2.0)
+    assert (both.optim.iterations, both.optim.cap_minutes) == (500, 2.0)
+    assert build_config(scene, out).optim.cap_minutes is None  # the paper's recipe: steps
+    with pytest.raises(ConfigError, match="--cap-minutes must be positive"):
+        build_config(scene, out, cap_minutes=0.0)
+
+
+def test_time_cap_follows_the_steps_until_the_clock_runs_ahead(
+    box: BoxScene, tmp_path: Path
+) -> None:
+    from reloc_cli.training.loop import _finished, setup_run
+
+    config = build_config(
+        box.path, tmp_path / "run", loss="ang", arch="tiny", image_height=48,
+        iterations=1000, cap_minutes=10.0, lr_schedule="cosine", lr=1e-3,
+        warmup_iterations=0, device="cpu", threads=1,
+    )  # fmt: skip
+    run = setup_run(config)
+    # 500 of 1000 steps after 1 of 10 minutes: the steps lead, the lr is the step schedule's
+    at = run.position(500, 60.0)
+    assert at == pytest.approx(0.5) and not run.time_led(500, at)
+    assert not _finished(run, at)
+    # 500 steps after 8 minutes: the clock leads, and its share sets the lr
+    at = run.position(500, 480.0)
+    assert at == pytest.approx(0.8) and run.time_led(500, at)
+    slow = learning_rate(config.optim, 500, at)
+    assert slow == pytest.approx(1e-3 * 0.5 * (1 + np.cos(np.pi * 0.8)))
+    assert slow < learning_rate(config.optim, 500)
+    assert _finished(run, run.position(500, 600.0))  # the cap is spent
+    assert _finished(run, run.position(1000, 60.0))  # the steps are done
+
+
+def test_time_cap_ends_a_long_step_schedule_on_time(box: BoxScene, tmp_path: Path) -> None:
+    from reloc_cli.training.loop import train
+
+    config = build_config(
+        box.path, tmp_path / "run", loss="ang", arch="tiny", image_height=48,
+        iterations=10**6, cap_minutes=0.05, lr_schedule="cosine", log_every=5,
+        device="cpu", threads=1, max_minutes=0.25,  # without the cap: stopped at 15 s
+    )  # fmt: skip
+    result = train(config)
+    assert 0 < result.iteration < 10**6
+    assert 2.0 <= result.wall_s < 10.0
+    rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
+    lrs = [r["lr"] for r in rows if "lr" in r]
+    assert lrs[-1] < 0.2 * max(lrs)  # decayed over the cap, not over the 10**6 steps

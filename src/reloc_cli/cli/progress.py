@@ -134,7 +134,9 @@ class TrainingBars(RichBars):
         minutes = info.get("budget_minutes")
         if task == "training" and minutes is not None:
             self._timed = True
-            info = {**info, "label": f"training ({minutes:g} min budget, per mille)"}
+            steps = info.get("budget_steps")
+            budget = f"{minutes:g} min" if steps is None else f"{steps:,} steps or {minutes:g} min"
+            info = {**info, "label": f"training ({budget} budget, per mille)"}
         super().start(task, total, done, **info)
 
     def fields(self, task: str, info: dict[str, Any]) -> dict[str, Any]:

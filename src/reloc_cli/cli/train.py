@@ -48,6 +48,15 @@ def _steps(n: int) -> str:
     return f"{n // 1000}K" if n % 1000 == 0 else str(n)
 
 
+def _iterations_text(done: int, iterations: int, minutes: float | None, cap: float | None) -> str:
+    """The summary's iterations row: of the steps asked for, or of the time budget."""
+    if minutes is not None:
+        return f"{done:,} in a {minutes:g}-minute budget"
+    if cap is not None and done < iterations:
+        return f"{done:,} / {iterations:,} (the {cap:g}-minute cap came first)"
+    return f"{done:,} / {iterations:,}"
+
+
 def _default(name: str, label: str = "default", none: str | None = None) -> str:
     """``(paper: 600000; fast: 9000)``: the option's default (``label`` says whose it is;
     ``none`` words a default of None) and the value of every recipe that sets another,
@@ -303,6 +312,16 @@ def register(app: typer.Typer) -> None:
                 f"instead of over --iterations, and stop when it is spent. {_default('minutes')}",
             ),
         ] = None,
+        cap_minutes: Annotated[
+            float | None,
+            typer.Option(
+                "--cap-minutes",
+                help="Time cap on the --iterations schedule: if the training time runs "
+                "ahead of the steps, the lr schedule follows the time and training ends "
+                "when this many minutes are spent (dropped when --iterations or --minutes "
+                f"is given). {_default('cap_minutes', none='none')}",
+            ),
+        ] = None,
         val_frames: Annotated[
             int | None,
             typer.Option(
@@ -456,6 +475,7 @@ def register(app: typer.Typer) -> None:
             keep_checkpoints=keep_checkpoints or None,
             max_minutes=max_minutes,
             minutes=minutes,
+            cap_minutes=cap_minutes,
             val_frames=val_frames,
             val_every=val_every,
             val_fold_at=val_fold_at,
@@ -605,9 +625,9 @@ def summary_table(result: TrainResult) -> Table:
         ("training frames", frames),
         (
             "iterations",
-            f"{result.iteration:,} / {c.optim.iterations:,}"
-            if c.optim.minutes is None
-            else f"{result.iteration:,} in a {c.optim.minutes:g}-minute budget",
+            _iterations_text(
+                result.iteration, c.optim.iterations, c.optim.minutes, c.optim.cap_minutes
+            ),
         ),
         (
             "this run",

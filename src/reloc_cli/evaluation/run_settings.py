@@ -113,6 +113,8 @@ def settings_rows(info: RunInfo) -> list[tuple[str, str]]:
         text = f"{trained:,} of {its}" if isinstance(trained, int) else its
         if c.get("minutes"):
             text += f" (schedule over a {c['minutes']} min budget)"
+        elif c.get("cap_minutes"):
+            text += f" (or a {c['cap_minutes']} min cap)"
         seconds = info.result.get("train_seconds")
         if isinstance(seconds, int | float):
             text += f", {seconds:.0f} s of training"

@@ -442,6 +442,7 @@ def _training_settings(model: InferenceModel | None) -> dict[str, Any] | None:
         "precision": config.run.precision,
         "iterations": config.optim.iterations,
         "minutes": config.optim.minutes,
+        "cap_minutes": config.optim.cap_minutes,
         "loss_terms": config.loss_terms(),
     }
 

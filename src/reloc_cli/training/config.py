@@ -58,7 +58,7 @@ RUNTIME_FIELDS = frozenset(
         "memory_format",
     }
 )
-RESUMABLE_CHANGES = RUNTIME_FIELDS | {"iterations", "minutes"}
+RESUMABLE_CHANGES = RUNTIME_FIELDS | {"iterations", "minutes", "cap_minutes"}
 
 
 @dataclass(frozen=True)
@@ -84,6 +84,12 @@ class OptimOptions:
     only the base of those fractions). The linear warm-up stays in steps. A run on a
     slower or busier machine still ends with its lr decayed; it is not reproducible step
     for step."""
+    cap_minutes: float | None = None
+    """A time cap on a step schedule: the run follows ``iterations`` as usual unless its
+    training wall time is further along, as a share of this many minutes, than its steps
+    are of ``iterations``; from then on the schedule (lr, stages) follows the time, and
+    training ends when either is spent. On a machine fast enough to finish the steps
+    within the cap nothing changes, step for step. Ignored when ``minutes`` is set."""
     lr: float = 1e-4
     """Initial learning rate (after warm-up)."""
     adam_betas: tuple[float, float] = (0.9, 0.999)
@@ -399,6 +405,10 @@ def validate(c: SimpleNamespace) -> None:
     )
     _require(c.max_minutes is None or c.max_minutes > 0, "--max-minutes must be positive")
     _require(c.minutes is None or c.minutes > 0, f"--minutes must be positive, got {c.minutes}")
+    _require(
+        c.cap_minutes is None or c.cap_minutes > 0,
+        f"--cap-minutes must be positive, got {c.cap_minutes}",
+    )
     _require(c.val_frames >= 0, f"--val-frames must be >= 0, got {c.val_frames}")
     _require(c.val_every >= 1, f"--val-every must be at least 1, got {c.val_every}")
     _require(
@@ -423,6 +433,11 @@ def validate(c: SimpleNamespace) -> None:
     )
 
 
+FAST_CAP_MINUTES = 14.0
+"""The fast recipe's time cap: its 9000 steps, or as many as 14 minutes of training
+allow on a slower machine (a float32-only CPU runs about half as many steps a
+second as one with native bfloat16), the schedule decayed either way."""
+
 # The fast recipe: the best measured on this CPU so far (docs/results.md, "Fast
 # training"). It never changes the loss spec; it adds the triangulated warm start
 # (not in the paper) for the whole run, because without it depth runs away.
@@ -431,6 +446,7 @@ _FAST: dict[str, Any] = {
     "image_height": 240,
     "height_from_scene": True,
     "iterations": 9000,
+    "cap_minutes": FAST_CAP_MINUTES,
     "lr": 1e-3,
     "warmup_iterations": 200,
     "lr_schedule": "cosine",
@@ -492,6 +508,8 @@ def build_config(
 
         base = stored_config(Path(out_dir)).options()
         base.update(_recipe_options(recipe, given) if recipe else given)
+        if ({"iterations", "minutes"} & given.keys()) and "cap_minutes" not in given:
+            base["cap_minutes"] = None  # a resumed run lengthened runs that length
         if recipe:
             base["recipe"] = recipe
         base.update(scene_path=str(scene_path), out_dir=str(out_dir), resume=True)
@@ -516,6 +534,8 @@ def _recipe_options(recipe: str, given: dict[str, Any]) -> dict[str, Any]:
     ):
         # a recipe that warm-starts its whole run keeps doing so when the run is longer
         options["warm_iterations"] = given["iterations"]
+    if ({"iterations", "minutes"} & given.keys()) and "cap_minutes" not in given:
+        options.pop("cap_minutes", None)  # the length asked for is the length run
     if "image_height" in given and "height_from_scene" not in given:
         options["height_from_scene"] = False  # the height asked for is the height used
     return options

@@ -130,17 +130,36 @@ class TrainingRun:
         return self.folder.checkpoint
 
     def position(self, iteration: int, elapsed_s: float) -> float:
-        """Where the run is in its schedule, 0 to 1: steps, or time with --minutes."""
+        """Where the run is in its schedule, 0 to 1: steps, or time with --minutes;
+        with --cap-minutes whichever of the two is further along."""
         optim = self.config.optim
         if optim.minutes is not None:
             return (self.train_seconds + elapsed_s) / (60.0 * optim.minutes)
-        return iteration / optim.iterations
+        steps = iteration / optim.iterations
+        if optim.cap_minutes is not None:
+            return max(steps, (self.train_seconds + elapsed_s) / (60.0 * optim.cap_minutes))
+        return steps
+
+    def time_led(self, iteration: int, position: float | None) -> bool:
+        """Whether the schedule follows the clock at ``position``: always with --minutes,
+        with --cap-minutes once the time is further along than the steps."""
+        optim = self.config.optim
+        if position is None:
+            return False
+        if optim.minutes is not None:
+            return True
+        return optim.cap_minutes is not None and position > iteration / optim.iterations
+
+    @property
+    def timed(self) -> bool:
+        """A run whose end may come from the clock (--minutes or --cap-minutes)."""
+        return self.config.optim.minutes is not None or self.config.optim.cap_minutes is not None
 
     def stage(self, iteration: int, position: float | None = None) -> str:
-        """The loss stage; boundaries are iterations, or with --minutes the same
-        fractions of the time budget (``position``)."""
+        """The loss stage; boundaries are iterations, or, while the clock leads
+        (``time_led``), the same fractions of the time budget (``position``)."""
         optim = self.config.optim
-        timed = position is not None and optim.minutes is not None
+        timed = self.time_led(iteration, position)
         return self.plan.stage(position if timed else iteration / optim.iterations)  # type: ignore[arg-type]
 
 
@@ -322,7 +341,7 @@ def train_step(
     """
     clock = PhaseClock(run.device, timings)
     it = run.iteration
-    timed = run.config.optim.minutes is not None
+    timed = run.time_led(it, position)
     lr = learning_rate(run.config.optim, it, position if timed else None)
     for group in run.optimizer.param_groups:
         group["lr"] = lr
@@ -469,7 +488,7 @@ def _result_summary(run: TrainingRun, result: TrainResult) -> dict:
 
 
 def _finished(run: TrainingRun, position: float) -> bool:
-    if run.config.optim.minutes is not None:
+    if run.timed:
         return position >= 1.0
     return run.iteration >= run.config.optim.iterations
 
@@ -479,8 +498,13 @@ def _loop(run: TrainingRun, progress: ProgressSink) -> TrainResult:
     log_path = run.folder.metrics_file
     window, last_means = MetricsWindow(), {}
     start_iteration, interrupted = run.iteration, False
-    timed = config.optim.minutes is not None
-    budget = {"budget_minutes": config.optim.minutes} if timed else {}
+    timed = run.timed
+    optim = config.optim
+    budget: dict[str, float] = {}
+    if optim.minutes is not None:
+        budget = {"budget_minutes": optim.minutes}
+    elif optim.cap_minutes is not None:  # steps, or the cap's minutes if those come first
+        budget = {"budget_minutes": optim.cap_minutes, "budget_steps": optim.iterations}
     total, already = (1000, 0) if timed else (config.optim.iterations, run.iteration)
     t0 = time.perf_counter()
     with deferred_sigint() as sigint, running(progress, "training", total, already, **budget):

@@ -101,7 +101,8 @@ def run_state(run_dir: Path, iterations: int | None = None) -> str:
         return "partial"
     if not stored.result or interrupted:
         return "partial"
-    if config.get("minutes") is not None and iterations is None:
+    timed = config.get("minutes") is not None or config.get("cap_minutes") is not None
+    if timed and iterations is None:  # the clock may have ended it before its steps
         return "finished"
     return "finished" if done >= target else "partial"
 
