@@ -327,3 +327,19 @@ def test_time_cap_ends_a_long_step_schedule_on_time(box: BoxScene, tmp_path: Pat
     rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     lrs = [r["lr"] for r in rows if "lr" in r]
     assert lrs[-1] < 0.2 * max(lrs)  # decayed over the cap, not over the 10**6 steps
+
+
+def test_resume_with_a_new_length_drops_the_cap(box: BoxScene, tmp_path: Path) -> None:
+    from reloc_cli.training.loop import train
+
+    out = tmp_path / "run"
+    first = build_config(
+        box.path, out, loss="ang", arch="tiny", image_height=48, iterations=4,
+        cap_minutes=5.0, device="cpu", threads=1,
+    )  # fmt: skip
+    train(first)
+    assert build_config(box.path, out, resume=True).optim.cap_minutes == 5.0
+    longer = build_config(box.path, out, resume=True, iterations=8)
+    assert (longer.optim.iterations, longer.optim.cap_minutes) == (8, None)
+    kept = build_config(box.path, out, resume=True, iterations=8, cap_minutes=2.0)
+    assert kept.optim.cap_minutes == 2.0
