@@ -508,7 +508,7 @@ def build_config(
 
         base = stored_config(Path(out_dir)).options()
         base.update(_recipe_options(recipe, given) if recipe else given)
-        if ({"iterations", "minutes"} & given.keys()) and "cap_minutes" not in given:
+        if _asks_for_length(given):
             base["cap_minutes"] = None  # a resumed run lengthened runs that length
         if recipe:
             base["recipe"] = recipe
@@ -517,6 +517,12 @@ def build_config(
     recipe = recipe or "paper"
     options = _recipe_options(recipe, given)
     return TrainConfig(scene_path=Path(scene_path), out_dir=Path(out_dir), recipe=recipe, **options)
+
+
+def _asks_for_length(given: dict[str, Any]) -> bool:
+    """An explicit --iterations or --minutes without --cap-minutes: a recipe's (or a
+    stored run's) time cap does not apply to it."""
+    return bool({"iterations", "minutes"} & given.keys()) and "cap_minutes" not in given
 
 
 def _recipe_options(recipe: str, given: dict[str, Any]) -> dict[str, Any]:
@@ -534,7 +540,7 @@ def _recipe_options(recipe: str, given: dict[str, Any]) -> dict[str, Any]:
     ):
         # a recipe that warm-starts its whole run keeps doing so when the run is longer
         options["warm_iterations"] = given["iterations"]
-    if ({"iterations", "minutes"} & given.keys()) and "cap_minutes" not in given:
+    if _asks_for_length(given):
         options.pop("cap_minutes", None)  # the length asked for is the length run
     if "image_height" in given and "height_from_scene" not in given:
         options["height_from_scene"] = False  # the height asked for is the height used
