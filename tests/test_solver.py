@@ -166,3 +166,53 @@ def test_sets_needed():
     assert sets_needed(0.0, 0.99) == np.inf
     # (1 - 0.5^4)^k = 1e-4 -> k = log(1e-4) / log(15/16) ~ 142.7
     assert sets_needed(0.5, 0.9999) == pytest.approx(142.7, abs=0.1)
+
+
+def _with_near_outliers(seed: int):
+    """600 correspondences with 0.5 px noise and 300 moved 4-8 px away from the image
+    centre: all within the 10 px scoring threshold, the moved ones pulling a plain
+    refinement along the optical axis."""
+    rng = np.random.default_rng(seed)
+    data = make_correspondences(rng, 900, 0.0, noise_px=0.5)
+    xy = data.xy_N2.copy()
+    near = rng.permutation(900)[:300]
+    outward = xy[near] - data.K_33[:2, 2]
+    outward /= np.linalg.norm(outward, axis=1, keepdims=True)
+    xy[near] += outward * rng.uniform(4.0, 8.0, size=(300, 1))
+    return data, xy
+
+
+def test_adaptive_refinement_leaves_out_correspondences_a_good_pose_does_not_fit():
+    data, xy = _with_near_outliers(21)
+    errors = {}
+    for adaptive in (False, True):
+        options = SolverOptions(adaptive_refine=adaptive)
+        est = solve_pose(xy, data.xyz_N3, data.K_33, options, np.random.default_rng(0))
+        assert est.ok
+        errors[adaptive] = pose_errors(est.cam_from_world, data.cam_from_world)
+        # the reported inliers are those within the scoring threshold, either way
+        assert est.num_inliers == 900
+    # measured: 1.6 cm / 0.038 deg fixed, 0.04 cm / 0.006 deg adaptive
+    assert errors[True][0] < errors[False][0] / 5
+    assert errors[True][1] <= errors[False][1]  # the radial pull is on the translation
+
+
+def test_adaptive_threshold_from_the_residuals():
+    from reloc_cli.solver.ransac import ADAPTIVE_MIN_PX, ADAPTIVE_SCALE, adaptive_threshold
+
+    errors = np.array([0.5, 1.0, 1.5, 2.0, 30.0, np.inf])
+    # median of the four within 10 px is 1.25
+    assert adaptive_threshold(errors, 10.0) == pytest.approx(ADAPTIVE_SCALE * 1.25)
+    assert adaptive_threshold(errors, 2.0) == 2.0  # never above the scoring threshold
+    assert adaptive_threshold(np.full(5, 0.01), 10.0) == ADAPTIVE_MIN_PX
+    assert adaptive_threshold(np.full(5, np.inf), 10.0) == 10.0  # nothing within: unchanged
+
+
+def test_no_refinement_rounds_means_no_adaptive_refinement_either():
+    data, xy = _with_near_outliers(22)
+    poses = [
+        solve_pose(xy, data.xyz_N3, data.K_33, SolverOptions(refine_rounds=0, adaptive_refine=a),
+                   np.random.default_rng(0)).cam_from_world
+        for a in (False, True)
+    ]  # fmt: skip
+    np.testing.assert_array_equal(poses[0], poses[1])

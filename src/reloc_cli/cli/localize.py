@@ -138,6 +138,15 @@ def register(app: typer.Typer) -> None:
                 "the paper).",
             ),
         ] = SolverOptions().early_stop,
+        adaptive_refine: Annotated[
+            bool,
+            typer.Option(
+                "--adaptive-refine/--fixed-refine",
+                help="After refining at --threshold, refine again on the correspondences "
+                "within 2x the inliers' median residual (ours; not in the paper; "
+                "--fixed-refine refines at --threshold only, as the paper).",
+            ),
+        ] = SolverOptions().adaptive_refine,
         batch_size: Annotated[
             int, typer.Option("--batch-size", help="Images per network forward.")
         ] = 1,
@@ -168,6 +177,7 @@ def register(app: typer.Typer) -> None:
                 threshold_px=threshold,
                 refine_rounds=refine_rounds,
                 early_stop=early_stop,
+                adaptive_refine=adaptive_refine,
             ),
             method=method,
             workdir=workdir,

@@ -666,8 +666,11 @@ def model_cloud(
         if src is not None and src.meta:
             side = src.meta
             break
+    recorded = dict(side.get("solver_options") or {})
+    if recorded and "adaptive_refine" not in recorded:
+        recorded["adaptive_refine"] = False  # localized before the option existed
     try:
-        options = SolverOptions(**(side.get("solver_options") or {}))
+        options = SolverOptions(**recorded)
     except (TypeError, RelocError):
         options = SolverOptions()
     predicted = predict_scene_points(

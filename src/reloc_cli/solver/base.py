@@ -41,6 +41,10 @@ class SolverOptions:
     early_stop: ours stops drawing sets once the best inlier ratio w so far gives
         (1 - w^4)^sets < 1 - confidence; False draws until ``hypotheses`` are scored
         (or the set budget is spent), as the paper does.
+    adaptive_refine: ours, after the refinement at ``threshold_px``, refines again on
+        the correspondences within a threshold estimated from the inliers' own
+        residuals (``ransac.ADAPTIVE_SCALE`` x their median, at most ``threshold_px``), not
+        in the paper; False refines at ``threshold_px`` only, as the paper does.
     """
 
     hypotheses: int = 256
@@ -50,6 +54,7 @@ class SolverOptions:
     max_sets_factor: int = 8
     confidence: float = 0.9999
     early_stop: bool = True
+    adaptive_refine: bool = True
 
     def __post_init__(self) -> None:
         if self.hypotheses < 1:
@@ -108,6 +113,21 @@ def check_intrinsics(K_33: np.ndarray) -> np.ndarray:
     return K
 
 
+def reprojection_errors(
+    cam_from_world_44: np.ndarray, xy_N2: np.ndarray, xyz_N3: np.ndarray, K_33: np.ndarray
+) -> np.ndarray:
+    """(N,) float64 pixel distance between each projected point and its pixel; inf for a
+    point on or behind the camera plane."""
+    R, t = cam_from_world_44[:3, :3], cam_from_world_44[:3, 3]
+    X, Y, Z = (xyz_N3 @ R[k] + t[k] for k in range(3))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x, y = X / Z, Y / Z
+        du = K_33[0, 0] * x + K_33[0, 1] * y + K_33[0, 2] - xy_N2[:, 0]
+        dv = K_33[1, 1] * y + K_33[1, 2] - xy_N2[:, 1]
+        err = np.sqrt(du * du + dv * dv)
+    return np.where(Z > 0, err, np.inf)
+
+
 def reprojection_inliers(
     cam_from_world_44: np.ndarray,
     xy_N2: np.ndarray,
@@ -116,13 +136,7 @@ def reprojection_inliers(
     threshold_px: float,
 ) -> np.ndarray:
     """(N,) bool: in front of the camera and reprojected within threshold_px (float64)."""
-    R, t = cam_from_world_44[:3, :3], cam_from_world_44[:3, 3]
-    X, Y, Z = (xyz_N3 @ R[k] + t[k] for k in range(3))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        x, y = X / Z, Y / Z
-    du = K_33[0, 0] * x + K_33[0, 1] * y + K_33[0, 2] - xy_N2[:, 0]
-    dv = K_33[1, 1] * y + K_33[1, 2] - xy_N2[:, 1]
-    return (Z > 0) & (du * du + dv * dv < threshold_px * threshold_px)
+    return reprojection_errors(cam_from_world_44, xy_N2, xyz_N3, K_33) < threshold_px
 
 
 def accept_external_pose(

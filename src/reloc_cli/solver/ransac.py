@@ -11,6 +11,13 @@
    features (40, N), plus a (H, 4) x (4, N) GEMM for the depth sign.
 3. Refine the best hypothesis on its inliers (Levenberg-Marquardt), re-collect the
    inliers, and repeat while the set grows (at most ``refine_rounds`` rounds).
+4. ``adaptive_refine`` (the default; not in the paper): refine again on the
+   correspondences within tau = ``ADAPTIVE_SCALE`` x the median residual of the
+   inliers (at least ``ADAPTIVE_MIN_PX``, at most ``threshold_px``), tau re-estimated
+   after each round, until the set stops changing (at most ``refine_rounds`` rounds).
+   The scoring threshold has to admit the worst correspondences a good pose still
+   has; the refinement should weigh only the ones it fits well, and how well that is
+   depends on the network, so the scale comes from the residuals themselves.
 
 Inputs are already finite (``base.solve_pose`` filters them).
 """
@@ -19,13 +26,24 @@ from __future__ import annotations
 
 import numpy as np
 
-from reloc_cli.solver.base import PoseEstimate, SolverOptions, failed, reprojection_inliers
+from reloc_cli.solver.base import (
+    PoseEstimate,
+    SolverOptions,
+    failed,
+    reprojection_errors,
+    reprojection_inliers,
+)
 from reloc_cli.solver.p3p import frames_to_cam_from_world, p3p_distances, triangle_frame
 from reloc_cli.solver.refine import refine_cam_from_world
 
 _SCORE_CHUNK = 32  # hypotheses per GEMM: keeps the (chunk, N) error block in cache
 _FIRST_BATCH = 128  # sets in the first batch when stopping early (w = 0.5 needs 143)
 _MIN_BATCH = 64  # smaller batches cost more in numpy call overhead than they save
+ADAPTIVE_SCALE = 2.0
+"""Step 4's threshold over the inliers' median residual: for Gaussian pixel noise the
+residual's median is 1.18 sigma, so tau is about 2.4 sigma and keeps ~94% of the
+correspondences that follow the noise."""
+ADAPTIVE_MIN_PX = 1.0
 
 
 def draw_minimal_sets(rng: np.random.Generator, num_points: int, num_sets: int) -> np.ndarray:
@@ -260,6 +278,9 @@ def solve(
         cam_from_world, mask = refined, new_mask
         if not grew:
             break
+    if options.adaptive_refine:
+        cam_from_world = refine_adaptive(cam_from_world, xy_N2, xyz_N3, K_33, options)
+        mask = reprojection_inliers(cam_from_world, xy_N2, xyz_N3, K_33, options.threshold_px)
     n_inl = int(mask.sum())
     if n_inl < options.min_inliers:
         return failed(
@@ -268,3 +289,37 @@ def solve(
             f"best of {scored} hypotheses has {n_inl} inliers (< {options.min_inliers})",
         )
     return PoseEstimate(cam_from_world, mask, "ok", "", n_inl)
+
+
+def adaptive_threshold(errors_N: np.ndarray, threshold_px: float) -> float:
+    """Step 4's tau from the residuals of all correspondences (px): ADAPTIVE_SCALE x the
+    median of those within threshold_px, clipped to [ADAPTIVE_MIN_PX, threshold_px]."""
+    inl = errors_N[errors_N < threshold_px]
+    if len(inl) == 0:
+        return threshold_px
+    return float(np.clip(ADAPTIVE_SCALE * np.median(inl), ADAPTIVE_MIN_PX, threshold_px))
+
+
+def refine_adaptive(
+    cam_from_world_44: np.ndarray,
+    xy_N2: np.ndarray,
+    xyz_N3: np.ndarray,
+    K_33: np.ndarray,
+    options: SolverOptions,
+) -> np.ndarray:
+    """Step 4 (module docstring): the pose refined on the correspondences within the
+    threshold its own residuals give, re-estimated each round. Keeps the input pose
+    when fewer than ``min_inliers`` fall within tau or the refinement fails."""
+    pose, previous = cam_from_world_44, None
+    for _ in range(options.refine_rounds):
+        errors = reprojection_errors(pose, xy_N2, xyz_N3, K_33)
+        mask = errors < adaptive_threshold(errors, options.threshold_px)
+        if mask.sum() < options.min_inliers or (
+            previous is not None and np.array_equal(mask, previous)
+        ):
+            break
+        refined = refine_cam_from_world(pose, xy_N2[mask], xyz_N3[mask], K_33)
+        if refined is None:
+            break
+        pose, previous = refined, mask
+    return pose
