@@ -1,13 +1,15 @@
 """Test-time solver settings on a run's validation split (never the test split).
 
     python benchmarks/solver_settings.py RUN/best.pt SCENE.h5 --val-frames 20 \
-        --thresholds 2,3,5,7.5,10,15 --hypotheses 256 --refine-rounds 8
+        --thresholds 2,3,5,7.5,10,15 --hypotheses 256 --refine-rounds 8 \
+        --refine fixed,adaptive --seeds 3
 
 Localizes the run's own validation frames (``validation_frames`` with the same
 count: whole blocks of consecutive training frames the run never trained on)
 with the network as `reloc localize` runs it, once per inlier threshold (pixels
 of the network input: at a lower input height one pixel covers more of the
-image), hypothesis count and refinement depth, and prints the 5cm/5° share and
+image), hypothesis count, refinement depth and refinement kind (``fixed`` at the
+threshold, or ``adaptive``: ``SolverOptions.adaptive_refine``), and prints the 5cm/5° share and
 the median errors of each setting. For choosing `localize`'s defaults by
 validation, as issue 15 asks, rather than by the test split.
 """
@@ -32,6 +34,7 @@ def main() -> None:
     parser.add_argument("--thresholds", default="2,3,5,7.5,10,15")
     parser.add_argument("--hypotheses", default="256")
     parser.add_argument("--refine-rounds", default="8")
+    parser.add_argument("--refine", default="fixed,adaptive", help="fixed, adaptive or both")
     parser.add_argument("--seeds", type=int, default=1, help="RANSAC seeds per setting")
     args = parser.parse_args()
     run = load_val_run(args)
@@ -41,16 +44,24 @@ def main() -> None:
         f"{args.checkpoint}: input height {model.image_height}, "
         f"{len(frames)} validation frames, {args.seeds} RANSAC seed(s) per setting"
     )
-    print(f"{'threshold px':>12s} {'hyps':>5s} {'refine':>6s} {'5cm/5°':>7s} "
+    print(f"{'threshold px':>12s} {'hyps':>5s} {'refine':>6s} {'kind':>8s} {'5cm/5°':>7s} "
           f"{'median t':>9s} {'median R':>9s} {'failed':>6s} {'s/frame':>8s}")  # fmt: skip
     grid = itertools.product(
         _numbers(args.thresholds, float),
         _numbers(args.hypotheses, int),
         _numbers(args.refine_rounds, int),
+        _numbers(args.refine, str),
     )
     validator = None
-    for threshold, hypotheses, rounds in grid:
-        options = SolverOptions(hypotheses=hypotheses, threshold_px=threshold, refine_rounds=rounds)
+    for threshold, hypotheses, rounds, kind in grid:
+        if kind not in ("fixed", "adaptive"):
+            parser.error(f"--refine takes fixed and/or adaptive, got {kind!r}")
+        options = SolverOptions(
+            hypotheses=hypotheses,
+            threshold_px=threshold,
+            refine_rounds=rounds,
+            adaptive_refine=kind == "adaptive",
+        )
         for seed in range(args.seeds):
             if validator is None:
                 validator = Validator(frames, model.image_height, device, options, seed)
@@ -59,7 +70,7 @@ def main() -> None:
             result = validator(model.net)
             per_frame = (time.perf_counter() - start) / max(len(frames), 1)
             print(
-                f"{threshold:12g} {hypotheses:5d} {rounds:6d} "
+                f"{threshold:12g} {hypotheses:5d} {rounds:6d} {kind:>8s} "
                 f"{100 * result.within_5cm_5deg:6.1f}% {100 * result.median_t_m:7.1f}cm "
                 f"{result.median_r_deg:8.2f}° {result.failed:6d} {per_frame:8.3f}"
             )
