@@ -19,7 +19,7 @@ if TYPE_CHECKING:
 
 HELP = """Estimate the camera pose of images with a trained network and RANSAC.
 
-The network predicts a world coordinate for every 8x8 block of the image, resized to the height the model was trained at (K alike). RANSAC draws --hypotheses P3P hypotheses from sets of 4 correspondences (the fourth checks them), scores each by its inlier count under --threshold pixels of the resized image, and refines the best on its inliers.
+The network predicts a world coordinate for every 8x8 block of the image, resized to the height the model was trained at (K alike). RANSAC draws --hypotheses P3P hypotheses from sets of 4 correspondences (the fourth checks them), scores each by its inlier count under --threshold pixels of the resized image, and refines the best on its inliers, then on those within a threshold taken from their own residuals (--fixed-refine: not).
 
 Writes one line per image (name qw qx qy qz tx ty tz inliers ms status: cam_from_world, quaternion w first, metres) and a JSON side file <out>.json with the model, solver, options and timings. A frame that cannot be solved is written as failed with its reason.
 
