@@ -450,7 +450,7 @@ _FAST: dict[str, Any] = {
     "lr": 1e-3,
     "warmup_iterations": 200,
     "lr_schedule": "cosine",
-    "batch_size": 4,
+    "batch_size": 2,
     "crop_size": (160, 120),
     "crops_per_frame": 1,
     "warm_iterations": 9000,
