@@ -38,7 +38,8 @@ def worker(args: argparse.Namespace) -> None:
 
     from reloc_cli.training.config import TrainConfig
     from reloc_cli.training.distributed import joined
-    from reloc_cli.training.loop import setup_run, train_step
+    from reloc_cli.training.loop import train_step
+    from reloc_cli.training.setup import setup_run
 
     crop = tuple(int(v) for v in args.crop_size.split("x")) if args.crop_size else None
     height = int(args.size.split("x")[1])

@@ -29,10 +29,8 @@ import numpy as np
 
 from reloc_cli.data.read import read_dataset
 from reloc_cli.mapping.frame import compare_poses
-from reloc_cli.mapping.pipeline import MapConfig, map_scene
+from reloc_cli.mapping.pipeline import STAGES, MapConfig, map_scene
 from reloc_cli.mapping.sfm import SfmOptions
-
-STAGES = ("frames", "features", "matching", "mapping", "undistort", "write")
 
 
 def _sample() -> Path:

@@ -31,7 +31,8 @@ from reloc_cli.geometry import rigid
 from reloc_cli.scene.data import CovisibilityTable, SceneData
 from reloc_cli.scene.io import save_scene
 from reloc_cli.training.config import TrainConfig
-from reloc_cli.training.loop import setup_run, train_step
+from reloc_cli.training.loop import train_step
+from reloc_cli.training.setup import setup_run
 
 PARTS = ("sample", "forward", "loss", "backward", "optimizer")
 

@@ -21,7 +21,7 @@ import torch
 from reloc_cli.training.checkpoint import stored_config
 from reloc_cli.training.config import build_config
 from reloc_cli.training.head import HeadOptions, build_buffer, train_head
-from reloc_cli.training.loop import setup_run
+from reloc_cli.training.setup import setup_run
 
 
 def main() -> None:

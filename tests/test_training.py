@@ -19,8 +19,9 @@ from reloc_cli.losses.spec import LOSS_SPECS
 from reloc_cli.training import loop
 from reloc_cli.training.checkpoint import load_inference_model, read_checkpoint
 from reloc_cli.training.config import TrainConfig
-from reloc_cli.training.loop import mean_camera_centre, train
+from reloc_cli.training.loop import train
 from reloc_cli.training.metrics_log import read_metrics
+from reloc_cli.training.setup import mean_camera_centre
 from test_training_scene import BoxScene, build_box_scene
 
 

@@ -206,6 +206,16 @@ def test_training_with_validation_keeps_the_best_and_records_the_result(
     stored = json.loads((tmp_path / "run" / "config.json").read_text())
     assert stored["result"]["iterations_done"] == 30
     assert {t["term"] for t in stored["result"]["loss_terms"]} == {"single", "multi", "tri"}
+    # the summary says how many of the training frames were validation frames
+    from rich.console import Console
+
+    from reloc_cli.cli.train import summary_table
+
+    assert result.validation_frames == 4  # still counted after they were folded in
+    console = Console(width=200, record=True)
+    console.print(summary_table(result))
+    row = next(x for x in console.export_text().splitlines() if "training frames" in x)
+    assert f"{result.num_train_frames} (4 held out for validation)" in row
 
 
 def test_time_budget_ends_training_on_time(box: BoxScene, tmp_path: Path) -> None:
@@ -291,7 +301,8 @@ def test_fast_recipe_caps_its_steps_by_time_unless_a_length_is_asked_for() -> No
 def test_time_cap_follows_the_steps_until_the_clock_runs_ahead(
     box: BoxScene, tmp_path: Path
 ) -> None:
-    from reloc_cli.training.loop import _finished, setup_run
+    from reloc_cli.training.loop import _finished
+    from reloc_cli.training.setup import setup_run
 
     config = build_config(
         box.path, tmp_path / "run", loss="ang", arch="tiny", image_height=48,

@@ -614,9 +614,12 @@ def summary_table(result: TrainResult) -> Table:
     table.add_column("")
     w, h = result.image_size
     sw, sh = result.sample_size
-    frames = f"{result.num_train_frames}"
+    notes = []
+    if result.validation_frames:
+        notes.append(f"{result.validation_frames} held out for validation")
     if result.frames_left_out:
-        frames += f" ({result.frames_left_out} without neighbours left out)"
+        notes.append(f"{result.frames_left_out} without neighbours left out")
+    frames = f"{result.num_train_frames}" + (f" ({'; '.join(notes)})" if notes else "")
     rows = [
         ("run folder", str(result.run_dir)),
         ("loss / recipe", f"{c.loss} / {c.recipe}"),

@@ -130,6 +130,7 @@ class FrameSampler:
         if held_out is not None and len(held_out):
             held = np.isin(self.train_index, held_out)
         self.held_out = held
+        self.validation_count = int(held.sum())  # held out at the start (fold_in keeps it)
         first = scene.frames[int(self.train_index[0])]
         self.width, self.height = input_size(first.width, first.height, options.image_height)
         self._check_crop()
