@@ -24,13 +24,13 @@ from reloc_cli.cli.app import app
 from reloc_cli.cli.common import Loaders
 from reloc_cli.evaluation import build_report
 from reloc_cli.evaluation.curves import training_curves, write_training_curves
-from reloc_cli.evaluation.html import (
+from reloc_cli.evaluation.html import render_html
+from reloc_cli.evaluation.html_views import (
     STATUS_FAILED,
     STATUS_NOT_LOCALIZED,
     STATUS_OK,
     error_ratio,
     frame_status,
-    render_html,
     view_basis,
 )
 from reloc_cli.evaluation.report import ReportConfig

@@ -1,0 +1,298 @@
+"""The HTML report's per-frame status and its views of a scene (``evaluation.html``).
+
+A frame is ok (within the threshold), failed (a pose outside it) or not localized
+(no pose); its colour follows max(t / t_threshold, r / r_threshold) on a log
+scale. The top and side views draw the camera centres (training grey, true test
+centres hollow, estimated ones filled and joined to the true ones, not-localized
+frames as crosses) and optionally a model's predicted scene points, in the frame
+of ``view_basis``: "up" is minus the mean of the cameras' y axes (OpenCV y points
+down), falling back to the direction in which the centres vary least; the first
+horizontal axis is the main direction of the training camera centres, the second
+completes a right-handed frame. Coordinates are metres from the mean training camera centre.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from reloc_cli.evaluation.errors import FrameError
+from reloc_cli.evaluation.report import Report, RunReport
+from reloc_cli.evaluation.runs import GroundTruth
+from reloc_cli.evaluation.summary import Threshold
+from reloc_cli.evaluation.svg import Chart, error_colour
+from reloc_cli.geometry import invert_rigid
+from reloc_cli.progress import SILENT, ProgressSink
+
+if TYPE_CHECKING:
+    from reloc_cli.localization.localize import ModelLoader
+
+MAX_CLOUD_POINTS = 2500
+STATUS_OK, STATUS_FAILED, STATUS_NOT_LOCALIZED = "ok", "failed", "not localized"
+
+
+# ---- per-frame status ---------------------------------------------------------------------
+def frame_status(e: FrameError, threshold: Threshold) -> str:
+    """ok: within the threshold; failed: a pose outside it; not localized: no pose."""
+    if e.failed:
+        return STATUS_NOT_LOCALIZED
+    if e.t_err_m < threshold.t_m and e.r_err_deg < threshold.r_deg:
+        return STATUS_OK
+    return STATUS_FAILED
+
+
+def error_ratio(e: FrameError, threshold: Threshold) -> float:
+    """max(t / t_threshold, r / r_threshold): 1 on the threshold, inf when not localized."""
+    if e.failed:
+        return math.inf
+    return max(e.t_err_m / threshold.t_m, e.r_err_deg / threshold.r_deg)
+
+
+def ratio_colour(ratio: float) -> str:
+    """Green at 1/4 of the threshold or less, yellow on it, red at 4x or more."""
+    if not math.isfinite(ratio):
+        return error_colour(1.0)
+    return error_colour((math.log2(max(ratio, 1e-9)) + 2.0) / 4.0)
+
+
+class FigureIds:
+    """Unique element ids within one page: ``ids("view-top")`` -> "view-top-1", then -2, ..."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def __call__(self, stem: str) -> str:
+        self.n += 1
+        return f"{stem}-{self.n}"
+
+
+# ---- scene views --------------------------------------------------------------------------
+def view_basis(centres_N3: np.ndarray, cam_y_axes_N3: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(origin (3,), axes (3, 3) rows: horizontal 1, horizontal 2, up) from camera centres
+    and the cameras' y axes in world coordinates (OpenCV: y points down); see module doc."""
+    centres = np.asarray(centres_N3, float).reshape(-1, 3)
+    origin = centres.mean(axis=0) if len(centres) else np.zeros(3)
+    spread = centres - origin
+    down = np.asarray(cam_y_axes_N3, float).reshape(-1, 3)
+    up = -down.mean(axis=0) if len(down) else np.zeros(3)
+    if np.linalg.norm(up) < 0.3:  # cameras roll too much for a mean "up"
+        _, _, vt = np.linalg.svd(spread if len(spread) >= 3 else np.eye(3), full_matrices=True)
+        up = vt[-1]
+    up = up / np.linalg.norm(up)
+    flat = spread - np.outer(spread @ up, up)
+    if len(flat) >= 2 and np.linalg.norm(flat) > 1e-9:
+        _, _, vt = np.linalg.svd(flat, full_matrices=False)
+        h1 = vt[0] - (vt[0] @ up) * up
+    else:
+        h1 = np.cross(up, [1.0, 0.0, 0.0] if abs(up[0]) < 0.9 else [0.0, 1.0, 0.0])
+    h1 = h1 / np.linalg.norm(h1)
+    h2 = np.cross(up, h1)
+    return origin, np.stack([h1, h2, up])
+
+
+@dataclass(frozen=True)
+class CloudPoints:
+    """Predicted scene points to draw in the views: world xyz (N, 3), metres; colour rgb
+    (N, 3), 0-255; the test frames they come from."""
+
+    xyz_N3: np.ndarray
+    rgb_N3: np.ndarray
+    frames: tuple[str, ...]
+
+
+def axis_limits(values: np.ndarray, pad: float = 0.12) -> tuple[float, float]:
+    """An axis range over the finite values, padded by ``pad`` of their span (at least 0.5)."""
+    v = values[np.isfinite(values)]
+    if len(v) == 0:
+        return (-1.0, 1.0)
+    lo, hi = float(v.min()), float(v.max())
+    span = max(hi - lo, 0.5)
+    return lo - pad * span, hi + pad * span
+
+
+def scene_views(
+    gt: GroundTruth,
+    run: RunReport,
+    threshold: Threshold,
+    ids: FigureIds,
+    cloud: CloudPoints | None = None,
+) -> list[str]:
+    """The top and side view of one scene for one run (two SVG elements)."""
+    train = [f for f in gt.frames if getattr(f, "split", None) == "train"]
+    train_c = np.array([np.asarray(f.world_from_cam)[:3, 3] for f in train]).reshape(-1, 3)
+    ups = np.array([np.asarray(f.world_from_cam)[:3, 1] for f in train]).reshape(-1, 3)
+    errors = [e for e in run.errors if e.scene == gt.scene]
+    true_c = np.array([invert_rigid(gt.cam_from_world[e.name])[:3, 3] for e in errors]).reshape(
+        -1, 3
+    )
+    if not len(train_c):  # a ground-truth pose file: frame the test cameras
+        train_c_basis = true_c
+        ups = np.array([invert_rigid(gt.cam_from_world[e.name])[:3, 1] for e in errors]).reshape(
+            -1, 3
+        )
+    else:
+        train_c_basis = train_c
+    origin, axes = view_basis(train_c_basis, ups)
+
+    def proj(p: np.ndarray) -> np.ndarray:
+        return (np.asarray(p, float).reshape(-1, 3) - origin) @ axes.T
+
+    est = np.full_like(true_c, np.nan)
+    for i, e in enumerate(errors):
+        rec = run.poses.get((gt.scene, e.name))
+        if rec is not None and rec.cam_from_world is not None:
+            est[i] = invert_rigid(rec.cam_from_world)[:3, 3]
+    P_train, P_true, P_est = proj(train_c), proj(true_c), proj(est)
+    frame_pts = np.concatenate([P_train, P_true])
+    if cloud is not None and len(cloud.xyz_N3) >= 10:  # the scene, robustly: 2-98th percentiles
+        C = proj(cloud.xyz_N3)
+        frame_pts = np.concatenate([frame_pts, np.percentile(C, [2.0, 98.0], axis=0)])
+    ratios = [error_ratio(e, threshold) for e in errors]
+    colours = [ratio_colour(r) for r in ratios]
+    tips = [
+        f"{e.name}: not localized ({e.reason})"
+        if e.failed
+        else f"{e.name}: {100 * e.t_err_m:.1f} cm, {e.r_err_deg:.2f}°"
+        for e in errors
+    ]
+    localized = np.array([not e.failed for e in errors], bool)
+    out = []
+    low = f"{100 * threshold.t_m / 4:g}cm,{threshold.r_deg / 4:g}°"
+    high = f"{100 * threshold.t_m * 4:g}cm,{threshold.r_deg * 4:g}°"
+    for key, (a, b), title, ylab in (
+        ("top", (0, 1), "Top view", "across (m)"),
+        ("side", (0, 2), "Side view", "up (m)"),
+    ):
+        chart = Chart(
+            ids(f"view-{key}"),
+            axis_limits(frame_pts[:, a]),
+            axis_limits(frame_pts[:, b]),
+            title=f"{title}: {gt.scene}, {run.label}",
+            x_label="along the cameras' main direction (m)",
+            y_label=ylab,
+            width=470,
+            height=380,
+            equal_aspect=True,
+        )
+        if cloud is not None and len(cloud.xyz_N3):
+            C = proj(cloud.xyz_N3)
+            # far points first: the top view looks down (-up), the side view along +across
+            order = np.argsort(-C[:, 1] if key == "side" else C[:, 2])
+            hexes = ["#{:02x}{:02x}{:02x}".format(*map(int, c)) for c in cloud.rgb_N3[order]]
+            chart.points(C[order, a], C[order, b], hexes, r=1.3, opacity=0.7, css_class="cloud")
+        if len(P_train):
+            chart.points(P_train[:, a], P_train[:, b], "#b0b0b0", r=1.8, label="training cameras")
+        if localized.any():
+            chart.segments(
+                P_true[localized, a], P_true[localized, b], P_est[localized, a],
+                P_est[localized, b], [c for c, ok in zip(colours, localized, strict=True) if ok],
+            )  # fmt: skip
+        chart.points(
+            P_true[:, a], P_true[:, b], "none", r=3.2, stroke="#222", titles=tips,
+            label="true centre", css_class="true",
+        )  # fmt: skip
+        if localized.any():
+            sel = np.flatnonzero(localized)
+            chart.points(
+                P_est[sel, a], P_est[sel, b], [colours[i] for i in sel], r=2.4,
+                titles=[tips[i] for i in sel], label="estimated centre", css_class="estimated",
+            )  # fmt: skip
+        if (~localized).any():
+            sel = np.flatnonzero(~localized)
+            chart.crosses(
+                P_true[sel, a], P_true[sel, b], "#b2182b", titles=[tips[i] for i in sel],
+                label="not localized",
+            )  # fmt: skip
+        chart.colour_bar(low, high)
+        out.append(chart.render(f"view-{key}"))
+    return out
+
+
+# ---- a model's point cloud ------------------------------------------------------------
+def cloud_points(frames, max_points: int = MAX_CLOUD_POINTS, seed: int = 0) -> CloudPoints:
+    """The inliers of FramePoints (``export.points``), subsampled to ``max_points``."""
+    from reloc_cli.export.points import stack_points
+
+    xyz, rgb = stack_points(frames, inliers_only=True)
+    if len(xyz) > max_points:
+        keep = np.sort(np.random.default_rng(seed).choice(len(xyz), max_points, replace=False))
+        xyz, rgb = xyz[keep], rgb[keep]
+    return CloudPoints(xyz, rgb, tuple(f.name for f in frames))
+
+
+def _model_scene_name(model: Path) -> str | None:
+    from reloc_cli.errors import CheckpointError
+    from reloc_cli.training.checkpoint import read_checkpoint
+    from reloc_cli.training.run_folder import RunFolder
+
+    try:
+        return str(RunFolder.of(model).stored().meta["scene_name"])
+    except (CheckpointError, KeyError):
+        return str(read_checkpoint(model)["meta"]["scene_name"])
+
+
+def model_cloud(
+    report: Report,
+    model: Path,
+    frames: int = 4,
+    device: str = "auto",
+    progress: ProgressSink = SILENT,
+    model_loader: ModelLoader | None = None,
+) -> dict[str, CloudPoints]:
+    """The point cloud of ``model`` for the scene it was trained on: the final poses'
+    inliers of ``frames`` test frames spread over the split, with the solver settings
+    of the first run's side file (so the inliers are those of its poses).
+    progress: ``predict_scene_points``' task ``predict``.
+    model_loader: reads ``model`` (None: ``localize``'s default)."""
+    from reloc_cli.errors import ConfigError, RelocError
+    from reloc_cli.export.points import predict_scene_points
+    from reloc_cli.solver.base import SolverOptions
+
+    scenes = [gt for gt in report.ground_truth if gt.frames and gt.split is not None]
+    if not scenes:
+        raise ConfigError("--model needs a scene file (--scene) to take test images from")
+    gt = scenes[0]
+    if len(scenes) > 1:
+        name = _model_scene_name(Path(model))
+        match = [g for g in scenes if g.scene == name]
+        if not match:
+            raise ConfigError(
+                f"--model was trained on scene {name!r}, which is not among the scenes "
+                f"{', '.join(g.scene for g in scenes)}"
+            )
+        gt = match[0]
+    names = list(gt.cam_from_world)
+    picks = sorted(
+        {round(float(x)) for x in np.linspace(0, len(names) - 1, min(frames, len(names)))}
+    )
+    side: Mapping[str, Any] = {}
+    for run in report.runs:
+        src = run.scene_sources.get(gt.scene)
+        if src is not None and src.meta:
+            side = src.meta
+            break
+    recorded = dict(side.get("solver_options") or {})
+    if recorded and "adaptive_refine" not in recorded:
+        recorded["adaptive_refine"] = False  # localized before the option existed
+    try:
+        options = SolverOptions(**recorded)
+    except (TypeError, RelocError):
+        options = SolverOptions()
+    predicted = predict_scene_points(
+        Path(model),
+        gt.source,
+        gt.split or "test",
+        frames=[names[i] for i in picks],
+        device=device,
+        solver=str(side.get("solver") or "ours"),
+        solver_options=options,
+        seed=int(side.get("seed") or 0),
+        progress=progress,
+        model_loader=model_loader,
+    )
+    return {gt.scene: cloud_points(predicted)}
