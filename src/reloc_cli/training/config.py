@@ -454,7 +454,10 @@ _FAST: dict[str, Any] = {
     "crop_size": (160, 120),
     "crops_per_frame": 1,
     "warm_iterations": 9000,
-    "lambda_tri": 10000.0,
+    # the single-view term 100x heavier against the multi-view term and the warm
+    # start than at the paper's 60 and 1e4 (Adam ignores the loss's overall scale)
+    "lambda_multi": 0.6,
+    "lambda_tri": 100.0,
     "precision": "auto",
     "checkpoint_every": 1000,
     "log_every": 50,
