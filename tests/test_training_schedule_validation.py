@@ -97,9 +97,12 @@ def test_loss_terms_name_the_warm_start() -> None:
     terms = {t["term"]: t for t in fast.loss_terms()}
     assert set(terms) == {"single", "multi", "tri"}
     assert "not in the paper" in terms["tri"]["what"]
-    assert terms["multi"]["weight"] == 60.0
+    # fast: the single-view term 100x heavier against multi and tri than the paper's
+    assert (terms["multi"]["weight"], terms["tri"]["weight"]) == (0.6, 100.0)
     paper = build_config(Path("s.h5"), Path("o"), loss="ang+multi")
-    assert {t["term"] for t in paper.loss_terms()} == {"single", "multi"}
+    paper_terms = {t["term"]: t for t in paper.loss_terms()}
+    assert set(paper_terms) == {"single", "multi"}
+    assert paper_terms["multi"]["weight"] == 60.0
 
 
 def test_proxy_depth_pulls_only_invalid_points_to_the_ray() -> None:
