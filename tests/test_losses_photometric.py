@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import pytest
 import torch
 
 from reloc_cli.losses.batch import PhotometricTargets
@@ -12,6 +13,7 @@ from reloc_cli.losses.photometric import (
     photometric_maps,
     project_into_neighbour,
     ssim_3x3,
+    upsampled_to,
 )
 from test_losses_multiview import rigid
 
@@ -34,10 +36,14 @@ def texture(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return torch.stack((r, g, b))
 
 
-def render(world_from_cam: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-    """Image (3, H, W) and the world points seen at each pixel (3, H, W)."""
-    v, u = torch.meshgrid(torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij")
-    rays = torch.stack((u, v, torch.ones_like(u)), -1) @ torch.linalg.inv(K_HW).T
+def render(world_from_cam: torch.Tensor, factor: int = 1) -> tuple[torch.Tensor, torch.Tensor]:
+    """Image (3, H, W) and the world points seen at each pixel (3, H, W); ``factor``
+    renders at (factor H, factor W) with K for those pixels (pixel-centre convention)."""
+    h, w, K = H * factor, W * factor, K_HW.clone()
+    K[:2] *= factor
+    K[:2, 2] += (factor - 1) / 2
+    v, u = torch.meshgrid(torch.arange(h, dtype=F64), torch.arange(w, dtype=F64), indexing="ij")
+    rays = torch.stack((u, v, torch.ones_like(u)), -1) @ torch.linalg.inv(K).T
     dirs = rays @ world_from_cam[:3, :3].T
     centre = world_from_cam[:3, 3]
     t = (PLANE_Z - centre[2]) / dirs[..., 2]
@@ -83,6 +89,44 @@ def test_photo_is_near_zero_with_true_coordinates_and_grows_with_perturbed_ones(
     assert at_truth < 0.01
     assert losses[0] > 3 * at_truth
     assert losses[0] < losses[1] < losses[2]
+
+
+def test_upsampling_keeps_cell_centres_and_a_linear_field():
+    """An affine field of the grid's (row, col) is reproduced at every interior fine pixel
+    i, which samples the grid at (i + 0.5) / k - 0.5."""
+    k = 4
+    r, c = torch.meshgrid(torch.arange(H, dtype=F64), torch.arange(W, dtype=F64), indexing="ij")
+    field = torch.stack((0.3 * r - 0.1 * c + 2.0, 0.05 * c, r + c))[None]
+    fine = upsampled_to(field, (k * H, k * W))
+    assert fine.shape == (1, 3, k * H, k * W)
+    fr, fc = (torch.arange(k * n, dtype=F64) for n in (H, W))
+    at_r, at_c = torch.meshgrid((fr + 0.5) / k - 0.5, (fc + 0.5) / k - 0.5, indexing="ij")
+    expected = torch.stack((0.3 * at_r - 0.1 * at_c + 2.0, 0.05 * at_c, at_r + at_c))[None]
+    inner = (slice(None), slice(None), slice(k, -k), slice(k, -k))
+    torch.testing.assert_close(fine[inner], expected[inner])
+    assert upsampled_to(field, (H, W)) is field
+    with pytest.raises(ValueError, match="whole multiple"):
+        upsampled_to(field, (2 * H, 3 * W))
+
+
+def test_finer_images_are_near_zero_at_the_truth_and_grow_with_perturbed_coordinates():
+    """Images at twice the grid's resolution against the true grid points upsampled: the
+    same ordering as at the grid's own size."""
+    image, _ = render(WORLD_FROM_CAM1, 2)
+    neighbour, _ = render(WORLD_FROM_CAM2, 2)
+    K = K_HW.clone()
+    K[:2] *= 2
+    K[:2, 2] += 0.5
+    fine = PhotometricTargets(
+        image[None], neighbour[None], K[None], torch.linalg.inv(WORLD_FROM_CAM2)[None]
+    )
+    at_truth = photometric_loss(POINTS1[None], fine)
+    losses = [photometric_loss(noisy(sigma)[None], fine) for sigma in (0.05, 0.1, 0.2)]
+    assert at_truth < 0.01
+    assert losses[0] > 3 * at_truth
+    assert losses[0] < losses[1] < losses[2]
+    _, valid = photometric_maps(POINTS1[None], fine)
+    assert valid.shape == (1, 2 * H, 2 * W)
 
 
 def test_photo_is_exactly_zero_against_itself():

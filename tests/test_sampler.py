@@ -133,18 +133,20 @@ def test_crops_adjust_K_and_keypoints(box: BoxScene) -> None:
             _check_keypoints(box, s, b, batch, (32, 24))
 
 
-def test_photometric_neighbour_geometry(box: BoxScene) -> None:
+@pytest.mark.parametrize("stride", [8, 2])
+def test_photometric_neighbour_geometry(box: BoxScene, stride: int) -> None:
     for crop in (None, (32, 24)):
-        s = make(box, crop_size=crop)
+        s = make(box, crop_size=crop, photo_stride=stride)
         batch = s.sample()
         ph = batch.photometric
         assert ph is not None
         f = frame_of(box, batch.cam_from_world_B44[0])
         n = frame_of(box, ph.neighbour_cam_from_world_B44[0])
         assert n in box.scene.neighbours(f)
-        # pooling the sample by 8 is what image_B3hw holds
-        assert torch.allclose(ph.image_B3hw, torch.nn.functional.avg_pool2d(batch.image_B3HW, 8))
-        # the neighbour's K at h x w maps a world point where the pooled image has it
+        pool = torch.nn.functional.avg_pool2d
+        # pooling the sample by the stride is what image_B3hw holds
+        assert torch.allclose(ph.image_B3hw, pool(batch.image_B3HW, stride))
+        # the neighbour's K at the pooled size maps a world point where the pooled image has it
         pts = box.scene.covis.frame(n).point_xyz_K3[:20].astype(np.float64)
         cam = box.scene.frames[n].cam_from_world
         native, _ = project(box.scene.frames[n].K, cam, pts)
@@ -154,18 +156,18 @@ def test_photometric_neighbour_geometry(box: BoxScene) -> None:
         if crop is not None:
             window = (
                 s.K_F33[i, :2, 2].double().numpy()
-                - (ph.neighbour_K_B33[0, :2, 2].double().numpy() + 0.5) * 8
+                - (ph.neighbour_K_B33[0, :2, 2].double().numpy() + 0.5) * stride
                 + 0.5
             )
             full = full - window  # the crop's origin
             x0, y0 = (round(float(v)) for v in window)
             crop_img = s.images_F3HW[i, :, y0 : y0 + 24, x0 : x0 + 32].float() / 255
-            expected = torch.nn.functional.avg_pool2d(crop_img[None], 8)[0]
+            expected = pool(crop_img[None], stride)[0]
         else:
-            expected = torch.nn.functional.avg_pool2d(s.images_F3HW[i].float()[None] / 255, 8)[0]
+            expected = pool(s.images_F3HW[i].float()[None] / 255, stride)[0]
         # ... and the neighbour image is that window of the neighbour, pooled
         assert torch.allclose(ph.neighbour_image_B3hw[0], expected, atol=1e-6)
-        assert np.allclose(small, (full + 0.5) / 8 - 0.5, atol=1e-3)
+        assert np.allclose(small, (full + 0.5) / stride - 0.5, atol=1e-3)
 
 
 def test_epochs_cover_every_frame_once(box: BoxScene) -> None:
@@ -258,3 +260,60 @@ def test_frames_of_another_aspect_are_a_config_error(box: BoxScene) -> None:
             torch.device("cpu"),
             torch.Generator(),
         )
+
+
+def _frame_and_roll(box: BoxScene, cam_from_world_44: torch.Tensor) -> tuple[int, float]:
+    """The training frame an augmented sample comes from, and its roll in degrees: the
+    sample's cam_from_world is R_z times the frame's."""
+    cam = cam_from_world_44.double().numpy()
+    for f in box.scene.split_indices("train"):
+        rel = cam @ box.scene.frames[int(f)].world_from_cam
+        R = rel[:3, :3]
+        if np.allclose(rel[:3, 3], 0, atol=1e-4) and np.allclose(R[2], [0, 0, 1], atol=1e-5):
+            return int(f), float(np.degrees(np.arctan2(R[1, 0], R[0, 0])))
+    raise AssertionError("sample matches no training frame up to a roll")
+
+
+def test_augmented_samples_are_views_of_a_zoomed_and_rolled_camera(box: BoxScene) -> None:
+    """Scale and rotation augmentation: the sample's K and pose project the keypoints'
+    points onto its keypoints, and its pixels hold the frame's content along the rays
+    of that camera."""
+    s = make(box, batch_size=2, crop_size=(32, 24), augment_scale=1.5, augment_rotation=30.0)
+    assert s.augments and not make(box).augments
+    zooms, rolls = [], []
+    for _ in range(8):
+        batch = s.sample()
+        for b in range(2):
+            f, roll = _frame_and_roll(box, batch.cam_from_world_B44[b])
+            i = int(np.flatnonzero(s.train_index == f)[0])
+            K_b = batch.K_B33[b].double().numpy()
+            K_f = s.K_F33[i].double().numpy()
+            zooms.append(K_b[0, 0] / K_f[0, 0])
+            rolls.append(roll)
+            mv = batch.multiview[b]
+            if mv is not None:
+                cam = batch.cam_from_world_B44[b].double().numpy()
+                pix, _ = project(K_b, cam, mv.point_world_K3.double().numpy())
+                assert np.allclose(pix, mv.kp_xy_K2.numpy(), atol=2e-3)
+            # content: sample pixel q shows the frame's pixel K_f R_z^T K_b^-1 q
+            th = np.radians(roll)
+            Rz = np.array([[np.cos(th), -np.sin(th), 0], [np.sin(th), np.cos(th), 0], [0, 0, 1]])
+            qy, qx = np.mgrid[0:24, 0:32]
+            q = np.stack((qx.ravel(), qy.ravel(), np.ones(qx.size)), 1).astype(np.float64)
+            p = q @ (K_f @ Rz.T @ np.linalg.inv(K_b)).T
+            inner = (p[:, 0] > 9) & (p[:, 0] < 64 - 10) & (p[:, 1] > 9) & (p[:, 1] < 48 - 10)
+            frame = s.images_F3HW[i].double()
+            x0, y0 = np.floor(p[inner, 0]).astype(int), np.floor(p[inner, 1]).astype(int)
+            ax = torch.as_tensor(p[inner, 0] - x0)
+            ay = torch.as_tensor(p[inner, 1] - y0)
+            expected = (
+                frame[:, y0, x0] * (1 - ax) * (1 - ay)
+                + frame[:, y0, x0 + 1] * ax * (1 - ay)
+                + frame[:, y0 + 1, x0] * (1 - ax) * ay
+                + frame[:, y0 + 1, x0 + 1] * ax * ay
+            )
+            got = batch.image_B3HW[b].double().reshape(3, -1)[:, inner] * 255
+            assert inner.sum() > 100
+            assert (got - expected).abs().max() < 1.0 + 1e-6
+    assert 1 / 1.5 - 1e-6 <= min(zooms) < 0.95 and 1.05 < max(zooms) <= 1.5 + 1e-6
+    assert -30 - 1e-6 <= min(rolls) < -5 and 5 < max(rolls) <= 30 + 1e-6

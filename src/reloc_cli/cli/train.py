@@ -192,6 +192,31 @@ def register(app: typer.Typer) -> None:
                 help=f"Crops per frame per step. {_default('crops_per_frame', 'paper')}",
             ),
         ] = None,
+        augment_scale: Annotated[
+            float | None,
+            typer.Option(
+                "--augment-scale",
+                help="Zoom each sample by a factor drawn log-uniformly from [1/A, A], the "
+                f"focal length with it (not in the paper; 1: off). {_default('augment_scale', 'paper')}",
+            ),
+        ] = None,
+        augment_rotation: Annotated[
+            float | None,
+            typer.Option(
+                "--augment-rotation",
+                help="Rotate each sample's camera about its optical axis by up to this many "
+                f"degrees, the pose with it (not in the paper; 0: off). {_default('augment_rotation', 'paper')}",
+            ),
+        ] = None,
+        photo_stride: Annotated[
+            int | None,
+            typer.Option(
+                "--photo-stride",
+                help="Input pixels per pixel of the photometric term's images (+photo): 8 "
+                "compares at the prediction grid, 4, 2 or 1 finer images against the grid "
+                f"upsampled bilinearly (not in the paper). {_default('photo_stride', 'paper')}",
+            ),
+        ] = None,
         image_height: Annotated[
             int | None,
             typer.Option(
@@ -462,6 +487,9 @@ def register(app: typer.Typer) -> None:
             batch_size=batch_size,
             crop_size=parse_crop_size(crop_size),
             crops_per_frame=crops_per_frame,
+            photo_stride=photo_stride,
+            augment_scale=augment_scale,
+            augment_rotation=augment_rotation,
             image_height=image_height,
             height_from_scene=height_from_scene,
             coarse_height=coarse_height,

@@ -1,4 +1,4 @@
-"""Eq. 5-7, the photometric reconstruction loss, at the prediction resolution.
+"""Eq. 5-7, the photometric reconstruction loss, at the prediction resolution or finer.
 
 Each cell's predicted world point is projected into a neighbouring frame (Eq. 5,
 with the neighbour's K at h x w and its cam_from_world); the neighbour image is
@@ -15,6 +15,12 @@ elsewhere the reconstruction takes this image's own value (so SSIM windows
 see no garbage) and the cell adds 0. The loss is the sum over valid cells
 divided by h*w (the paper's sum, normalised like the other terms), averaged
 over the batch. lambda (Eq. 7, default 20) is applied in ``compute_loss``.
+
+Finer images (``--photo-stride`` 4, 2 or 1 instead of the output grid's 8; not a
+setting of the paper, which compares at its prediction resolution): the sampler
+pools the images by that stride, and the prediction grid is upsampled bilinearly
+to their size (``upsampled_to``) before Eq. 5, so h x w above are the images'; the
+per-pixel mean keeps the term's scale.
 """
 
 from __future__ import annotations
@@ -68,6 +74,24 @@ def project_into_neighbour(
     return uv.reshape(B, h, w, 2), valid.reshape(B, h, w)
 
 
+def upsampled_to(pred_world_B3hw: Tensor, size_hw: tuple[int, int] | torch.Size) -> Tensor:
+    """The prediction grid (B, 3, h, w) bilinearly upsampled to (B, 3, k h, k w), k an
+    integer (k = 1: unchanged). With ``align_corners=False`` fine pixel i samples the
+    grid at (i + 0.5) / k - 0.5; a cell's centre, input pixel 8c + 3.5, lies at fine
+    position k c + (k - 1) / 2 of images pooled by 8 / k, which samples the grid at
+    exactly c. Between centres the surface is taken as linear."""
+    _, _, h, w = pred_world_B3hw.shape
+    H, W = int(size_hw[0]), int(size_hw[1])
+    if (h, w) == (H, W):
+        return pred_world_B3hw
+    k = H // h
+    if k < 1 or (k * h, k * w) != (H, W):
+        raise ValueError(
+            f"photometric images of {H}x{W} are not a whole multiple of the prediction grid {h}x{w}"
+        )
+    return F.interpolate(pred_world_B3hw, scale_factor=k, mode="bilinear", align_corners=False)
+
+
 def photometric_maps(
     pred_world_B3hw: Tensor,
     targets: PhotometricTargets,
@@ -75,6 +99,7 @@ def photometric_maps(
     min_depth: float = 0.1,
 ) -> tuple[Tensor, Tensor]:
     """Per-cell Eq. 6 values (B, h, w) and validity (B, h, w); invalid cells are 0."""
+    pred_world_B3hw = upsampled_to(pred_world_B3hw, targets.image_B3hw.shape[-2:])
     B, _, h, w = pred_world_B3hw.shape
     image = targets.image_B3hw.to(pred_world_B3hw.dtype)
     neighbour = targets.neighbour_image_B3hw.to(pred_world_B3hw.dtype)

@@ -383,6 +383,18 @@ def validate(c: SimpleNamespace) -> None:
     )
     _require(c.max_shift >= 0, f"max_shift must be >= 0, got {c.max_shift}")
     _require(
+        1.0 <= c.augment_scale <= 4.0,
+        f"--augment-scale must lie in [1, 4] (1: off), got {c.augment_scale}",
+    )
+    _require(
+        0.0 <= c.augment_rotation <= 180.0,
+        f"--augment-rotation must lie in [0, 180] degrees (0: off), got {c.augment_rotation}",
+    )
+    _require(
+        c.photo_stride in (1, 2, 4, 8),
+        f"--photo-stride must be 1, 2, 4 or 8, got {c.photo_stride}",
+    )
+    _require(
         c.coarse_height is None
         or (c.coarse_height >= 8 and c.coarse_height % 8 == 0 and c.coarse_height < c.image_height),
         f"--coarse-height must be a multiple of 8 below --image-height, got {c.coarse_height}",

@@ -5,8 +5,8 @@ resolution H x W (H = ``image_height``, W from the aspect, rounded to a multiple
 area interpolation; K scaled with ``geometry.scale_intrinsics``) and kept in memory
 as uint8 (about 0.9 MB per 640x480 frame). Co-visibility is turned into tensors per
 frame (keypoints mapped to H x W; observations in other *training* frames only, so
-no test pose ever enters training), and each frame's photometric image at h x w =
-H/8 x W/8 is precomputed.
+no test pose ever enters training), and each frame's photometric image at
+H/s x W/s (s = ``photo_stride``, 8 by default: the output grid h x w) is precomputed.
 
 Per step (``FrameSampler.sample``):
 
@@ -27,8 +27,9 @@ Per step (``FrameSampler.sample``):
    the training resolution W x H (so every term of Eq. 4 is in training-input
    pixels; the loss then keeps one keypoint per output cell, ``grid.one_per_cell``).
 5. ``photo``: a neighbour is drawn uniformly from ``scene.neighbours(f)`` (training
-   frames only). The sample is resized to its output grid (8x8 average pooling,
-   so K is ``scale_intrinsics(K, 1/8)``); so is the neighbour, unshifted, and with
+   frames only). The sample is resized by s x s average pooling, s = ``photo_stride``
+   (8 by default: its output grid), so K is ``scale_intrinsics(K, 1/s)``; so is the
+   neighbour, unshifted, and with
    crops the same window (x0, y0, w, h) of it (neighbours are a few frames apart,
    so the windows mostly overlap; points projecting outside simply do not count
    in the photometric loss). Frames without a neighbour are left out of sampling
@@ -82,11 +83,22 @@ class SamplerOptions:
     ``batch_size * crops_per_frame`` samples."""
     max_shift: int = 8
     """Largest random shift in pixels, horizontally and vertically."""
+    augment_scale: float = 1.0
+    """Scale augmentation (not in the paper; 1: off): each sample is zoomed by a factor
+    drawn log-uniformly from [1 / a, a], its focal length with it."""
+    augment_rotation: float = 0.0
+    """Rotation augmentation in degrees (not in the paper; 0: off): each sample is the
+    view of its camera rotated about the optical axis by an angle drawn uniformly from
+    [-r, r], its pose rotated with it."""
     coarse_height: int | None = None
     """Progressive resizing (not in the paper; None: off): for the first ``coarse_until``
     of the schedule, train on whole images at this height (no crops), then at
     ``image_height`` with the crops (``StagedSampler``)."""
     coarse_until: float = 0.5
+    photo_stride: int = OUTPUT_STRIDE
+    """Pixels of the training input per pixel of the photometric images (a +photo loss):
+    8, the output grid itself (the paper's prediction resolution), or 4, 2, 1, finer
+    images against the prediction grid upsampled bilinearly (``losses.photometric``)."""
     multi: bool = field(default=False, metadata=_FROM_LOSS_SPEC)
     """Hand on co-visibility targets (a +multi loss)."""
     photo: bool = field(default=False, metadata=_FROM_LOSS_SPEC)
@@ -202,8 +214,8 @@ class FrameSampler:
                 on_frame_loaded()
         self.images_F3HW = images.to(self.device)
         if self.options.photo:
-            small = F.avg_pool2d(self.images_F3HW.float().div_(255.0), OUTPUT_STRIDE)
-            self.small_images_F3hw = small
+            stride = self.options.photo_stride
+            self.small_images_F3hw = F.avg_pool2d(self.images_F3HW.float().div_(255.0), stride)
 
     def _load_cameras(self, scene: SceneData) -> None:
         W, H = self.width, self.height
@@ -212,7 +224,7 @@ class FrameSampler:
             frame = scene.frames[int(f)]
             K = scale_intrinsics(frame.K, W / frame.width, H / frame.height)
             K_train.append(K)
-            K_small.append(scale_intrinsics(K, 1.0 / OUTPUT_STRIDE))
+            K_small.append(scale_intrinsics(K, 1.0 / self.options.photo_stride))
         dev = self.device
         self.K_F33 = torch.as_tensor(np.stack(K_train), dtype=torch.float32, device=dev)
         self.K_small_F33 = torch.as_tensor(np.stack(K_small), dtype=torch.float32, device=dev)
@@ -334,14 +346,23 @@ class FrameSampler:
             for _ in range(o.crops_per_frame):
                 x0 = self._randint(0, self.width - cw) if o.crop_size else 0
                 y0 = self._randint(0, self.height - ch) if o.crop_size else 0
-                images.append(shifted[:, y0 : y0 + ch, x0 : x0 + cw])
                 K = self.K_F33[i].clone()
                 K[0, 2] += dx - x0
                 K[1, 2] += dy - y0
+                if self.augments:
+                    image, K, cam_from_cam_44, frame_to_sample_33 = self._augmented(
+                        shifted, K, dx, dy, x0, y0
+                    )
+                    images.append(image)
+                    cams.append(cam_from_cam_44 @ self.cam_from_world_F44[i])
+                    if o.multi:
+                        multis.append(self._multiview(i, 0, 0, mapping_33=frame_to_sample_33))
+                else:
+                    images.append(shifted[:, y0 : y0 + ch, x0 : x0 + cw])
+                    cams.append(self.cam_from_world_F44[i])
+                    if o.multi:
+                        multis.append(self._multiview(i, dx - x0, dy - y0))
                 Ks.append(K)
-                cams.append(self.cam_from_world_F44[i])
-                if o.multi:
-                    multis.append(self._multiview(i, dx - x0, dy - y0))
                 windows.append((i, x0, y0))
         image_B3HW = torch.stack(images).float().div_(255.0)
         K_B33 = torch.stack(Ks)
@@ -384,16 +405,83 @@ class FrameSampler:
             )
         return batch
 
+    @property
+    def augments(self) -> bool:
+        """Whether samples are zoomed or rotated (``augment_scale``, ``augment_rotation``)."""
+        return self.options.augment_scale != 1.0 or self.options.augment_rotation != 0.0
+
+    def _augmented(
+        self, shifted_3HW: torch.Tensor, K_crop_33: torch.Tensor, dx: int, dy: int, x0: int, y0: int
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+        """The crop at (x0, y0) of the shifted frame, its camera ``K_crop_33`` zoomed by s
+        and rotated by theta about its optical axis, about the crop's centre pixel.
+
+        The rotated camera sees X' = R_z X, so the sample's pixel of the shifted frame's
+        pixel p is q = K' R_z K_shift^-1 p, an affine map (R_z keeps z); K' is the crop's
+        K with its focal lengths (and skew) times s and the principal point that keeps
+        the crop's centre pixel on the frame pixel it had. Returns the sample
+        (3, ch, cw) uint8 (bilinear; black outside the frame), K' (3, 3),
+        R_z as a (4, 4) cam_from_cam (the sample's cam_from_world is that times the
+        frame's) and the (3, 3) map from the frame's unshifted pixels at the training
+        resolution (where the keypoints are) to the sample's.
+        """
+        o = self.options
+        cw, ch = self.sample_size
+        u = torch.rand(2, generator=self.generator, dtype=torch.float64)
+        scale = float(np.exp(np.log(o.augment_scale) * (2.0 * float(u[0]) - 1.0)))
+        theta = float(np.radians(o.augment_rotation)) * (2.0 * float(u[1]) - 1.0)
+        c, sn = float(np.cos(theta)), float(np.sin(theta))
+        f64 = torch.float64
+        Rz = torch.tensor([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]], dtype=f64)
+        K_crop = K_crop_33.detach().to("cpu", f64)
+        K_shift = K_crop.clone()
+        K_shift[:2, 2] += torch.tensor([x0, y0], dtype=f64)
+        centre = torch.tensor([(cw - 1) / 2.0, (ch - 1) / 2.0, 1.0], dtype=f64)
+        ray = Rz @ torch.linalg.solve(K_crop, centre)  # the centre's ray, rotated (z = 1)
+        K_new = K_crop.clone()
+        K_new[:2, :2] *= scale
+        K_new[:2, 2] = centre[:2] - K_new[:2, :2] @ ray[:2]
+        sample_from_shift = K_new @ Rz @ torch.linalg.inv(K_shift)
+        # grid_sample: every sample pixel's position in the shifted frame, normalised
+        # with align_corners=False (-1 and 1 are the outer pixel edges)
+        qy, qx = torch.meshgrid(
+            torch.arange(ch, dtype=f64), torch.arange(cw, dtype=f64), indexing="ij"
+        )
+        q = torch.stack((qx, qy, torch.ones_like(qx)), dim=-1)  # (ch, cw, 3)
+        p = q @ torch.linalg.inv(sample_from_shift).T
+        size = torch.tensor([self.width, self.height], dtype=f64)
+        grid = ((p[..., :2] + 0.5) / size * 2.0 - 1.0).to(torch.float32)
+        source = shifted_3HW.float()[None]
+        image = F.grid_sample(source, grid[None].to(source.device), "bilinear", "zeros", False)[0]
+        image = image.round_().clamp_(0, 255).to(torch.uint8)  # as the other samples
+        unshift = torch.eye(3, dtype=f64)
+        unshift[:2, 2] = torch.tensor([dx, dy], dtype=f64)
+        cam_from_cam = torch.eye(4, dtype=torch.float32, device=self.device)
+        cam_from_cam[:3, :3] = Rz.to(torch.float32)
+        K_out = K_new.to(device=K_crop_33.device, dtype=K_crop_33.dtype)
+        return image, K_out, cam_from_cam, sample_from_shift @ unshift
+
     def _multiview(
-        self, i: int, ox: int, oy: int, size: tuple[int, int] | None = None
+        self,
+        i: int,
+        ox: int,
+        oy: int,
+        size: tuple[int, int] | None = None,
+        mapping_33: torch.Tensor | None = None,
     ) -> MultiViewTargets | None:
+        """``mapping_33``: instead of the offsets, the (3, 3) affine map from the frame's
+        pixels at the training resolution to the sample's (``_augmented``)."""
         if self.covis is None:  # only built for +multi losses
             raise RuntimeError("multi-view targets asked for, but the sampler has no co-visibility")
         cov = self.covis[i]
         if cov is None:
             return None
         cw, ch = size or self.sample_size
-        xy = cov.kp_xy_K2 + torch.tensor([ox, oy], dtype=torch.float32, device=self.device)
+        if mapping_33 is None:
+            xy = cov.kp_xy_K2 + torch.tensor([ox, oy], dtype=torch.float32, device=self.device)
+        else:
+            m = mapping_33.to(device=self.device, dtype=torch.float32)
+            xy = cov.kp_xy_K2 @ m[:2, :2].T + m[:2, 2]
         inside = pixels_inside(xy, ch // OUTPUT_STRIDE, cw // OUTPUT_STRIDE)
         idx = torch.nonzero(inside).squeeze(1)
         if len(idx) == 0:
@@ -430,13 +518,14 @@ class FrameSampler:
                 self.images_F3HW[p, :, y0 : y0 + ch, x0 : x0 + cw]
                 for p, (_, x0, y0) in zip(picks, windows, strict=True)
             ]
-            neighbour_B3hw = F.avg_pool2d(torch.stack(crops).float().div_(255.0), OUTPUT_STRIDE)
+            stride = self.options.photo_stride
+            neighbour_B3hw = F.avg_pool2d(torch.stack(crops).float().div_(255.0), stride)
             K = self.K_F33[n].clone()
             K[:, 0, 2] -= torch.tensor([w[1] for w in windows], dtype=K.dtype, device=K.device)
             K[:, 1, 2] -= torch.tensor([w[2] for w in windows], dtype=K.dtype, device=K.device)
-            neighbour_K_B33 = _pooled_K(K)
+            neighbour_K_B33 = _pooled_K(K, self.options.photo_stride)
         return PhotometricTargets(
-            image_B3hw=F.avg_pool2d(image_B3HW, OUTPUT_STRIDE),
+            image_B3hw=F.avg_pool2d(image_B3HW, self.options.photo_stride),
             neighbour_image_B3hw=neighbour_B3hw,
             neighbour_K_B33=neighbour_K_B33,
             neighbour_cam_from_world_B44=self.cam_from_world_F44[n],
@@ -470,11 +559,12 @@ def _rescale_pixels(xy_N2: np.ndarray, scale_N2: np.ndarray) -> np.ndarray:
     return (xy_N2.astype(np.float64) + 0.5) * scale_N2 - 0.5
 
 
-def _pooled_K(K_B33: torch.Tensor) -> torch.Tensor:
-    """K after 8x8 average pooling: u -> (u + 0.5) / 8 - 0.5 (scale_intrinsics, s = 1/8)."""
+def _pooled_K(K_B33: torch.Tensor, stride: int) -> torch.Tensor:
+    """K after stride x stride average pooling: u -> (u + 0.5) / stride - 0.5
+    (``scale_intrinsics`` with s = 1 / stride)."""
     K = K_B33.clone()
-    K[:, :2, :2] /= OUTPUT_STRIDE
-    K[:, :2, 2] = (K[:, :2, 2] + 0.5) / OUTPUT_STRIDE - 0.5
+    K[:, :2, :2] /= stride
+    K[:, :2, 2] = (K[:, :2, 2] + 0.5) / stride - 0.5
     return K
 
 
