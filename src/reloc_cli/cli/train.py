@@ -192,6 +192,14 @@ def register(app: typer.Typer) -> None:
                 help=f"Crops per frame per step. {_default('crops_per_frame', 'paper')}",
             ),
         ] = None,
+        max_shift: Annotated[
+            int | None,
+            typer.Option(
+                "--max-shift",
+                help="Largest random shift of the training images in pixels, each way "
+                f"(DSAC++'s augmentation; 0: none). {_default('max_shift', 'paper')}",
+            ),
+        ] = None,
         augment_scale: Annotated[
             float | None,
             typer.Option(
@@ -488,6 +496,7 @@ def register(app: typer.Typer) -> None:
             crop_size=parse_crop_size(crop_size),
             crops_per_frame=crops_per_frame,
             photo_stride=photo_stride,
+            max_shift=max_shift,
             augment_scale=augment_scale,
             augment_rotation=augment_rotation,
             image_height=image_height,
