@@ -20,6 +20,9 @@ Per step (``FrameSampler.sample``):
 3. Optional crops (``crop_size``): ``crops_per_frame`` windows of w x h at random
    integer offsets (x0, y0) of the shifted image; K's principal point becomes
    (cx - x0, cy - y0). Without crops the sample is the whole shifted image.
+   With ``augment_scale`` or ``augment_rotation`` (off by default) each window is
+   instead the view of its camera zoomed and rolled (``training.augment``), with its
+   own K and pose.
 4. ``multi``: the frame's keypoints move with the shift and crop; those outside the
    sample ([-0.5, W - 0.5) x [-0.5, H - 0.5)) are dropped. For each kept keypoint
    one other observing view is drawn uniformly (the paper's efficient form of
@@ -55,6 +58,7 @@ from reloc_cli.geometry import scale_intrinsics
 from reloc_cli.grid import OUTPUT_STRIDE, input_size, pixels_inside
 from reloc_cli.losses.batch import MultiViewTargets, PhotometricTargets, TrainBatch
 from reloc_cli.scene.data import SceneData
+from reloc_cli.training.augment import ZoomedView, zoom_and_roll
 
 _ASPECT_TOLERANCE = 0.01
 
@@ -350,13 +354,12 @@ class FrameSampler:
                 K[0, 2] += dx - x0
                 K[1, 2] += dy - y0
                 if self.augments:
-                    image, K, cam_from_cam_44, frame_to_sample_33 = self._augmented(
-                        shifted, K, dx, dy, x0, y0
-                    )
-                    images.append(image)
-                    cams.append(cam_from_cam_44 @ self.cam_from_world_F44[i])
+                    view = self._augmented(shifted, K, dx, dy, x0, y0)
+                    images.append(view.image_3hw)
+                    K = view.K_33
+                    cams.append(view.cam_from_cam_44.to(self.device) @ self.cam_from_world_F44[i])
                     if o.multi:
-                        multis.append(self._multiview(i, 0, 0, mapping_33=frame_to_sample_33))
+                        multis.append(self._multiview(i, 0, 0, mapping_33=view.frame_to_sample_33))
                 else:
                     images.append(shifted[:, y0 : y0 + ch, x0 : x0 + cw])
                     cams.append(self.cam_from_world_F44[i])
@@ -412,54 +415,16 @@ class FrameSampler:
 
     def _augmented(
         self, shifted_3HW: torch.Tensor, K_crop_33: torch.Tensor, dx: int, dy: int, x0: int, y0: int
-    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-        """The crop at (x0, y0) of the shifted frame, its camera ``K_crop_33`` zoomed by s
-        and rotated by theta about its optical axis, about the crop's centre pixel.
-
-        The rotated camera sees X' = R_z X, so the sample's pixel of the shifted frame's
-        pixel p is q = K' R_z K_shift^-1 p, an affine map (R_z keeps z); K' is the crop's
-        K with its focal lengths (and skew) times s and the principal point that keeps
-        the crop's centre pixel on the frame pixel it had. Returns the sample
-        (3, ch, cw) uint8 (bilinear; black outside the frame), K' (3, 3),
-        R_z as a (4, 4) cam_from_cam (the sample's cam_from_world is that times the
-        frame's) and the (3, 3) map from the frame's unshifted pixels at the training
-        resolution (where the keypoints are) to the sample's.
-        """
+    ) -> ZoomedView:
+        """The crop at (x0, y0) of the shifted frame, zoomed and rolled by a random draw
+        within ``augment_scale`` and ``augment_rotation`` (``training.augment``)."""
         o = self.options
-        cw, ch = self.sample_size
         u = torch.rand(2, generator=self.generator, dtype=torch.float64)
         scale = float(np.exp(np.log(o.augment_scale) * (2.0 * float(u[0]) - 1.0)))
         theta = float(np.radians(o.augment_rotation)) * (2.0 * float(u[1]) - 1.0)
-        c, sn = float(np.cos(theta)), float(np.sin(theta))
-        f64 = torch.float64
-        Rz = torch.tensor([[c, -sn, 0.0], [sn, c, 0.0], [0.0, 0.0, 1.0]], dtype=f64)
-        K_crop = K_crop_33.detach().to("cpu", f64)
-        K_shift = K_crop.clone()
-        K_shift[:2, 2] += torch.tensor([x0, y0], dtype=f64)
-        centre = torch.tensor([(cw - 1) / 2.0, (ch - 1) / 2.0, 1.0], dtype=f64)
-        ray = Rz @ torch.linalg.solve(K_crop, centre)  # the centre's ray, rotated (z = 1)
-        K_new = K_crop.clone()
-        K_new[:2, :2] *= scale
-        K_new[:2, 2] = centre[:2] - K_new[:2, :2] @ ray[:2]
-        sample_from_shift = K_new @ Rz @ torch.linalg.inv(K_shift)
-        # grid_sample: every sample pixel's position in the shifted frame, normalised
-        # with align_corners=False (-1 and 1 are the outer pixel edges)
-        qy, qx = torch.meshgrid(
-            torch.arange(ch, dtype=f64), torch.arange(cw, dtype=f64), indexing="ij"
+        return zoom_and_roll(
+            shifted_3HW, K_crop_33, (dx, dy), (x0, y0), self.sample_size, scale, theta
         )
-        q = torch.stack((qx, qy, torch.ones_like(qx)), dim=-1)  # (ch, cw, 3)
-        p = q @ torch.linalg.inv(sample_from_shift).T
-        size = torch.tensor([self.width, self.height], dtype=f64)
-        grid = ((p[..., :2] + 0.5) / size * 2.0 - 1.0).to(torch.float32)
-        source = shifted_3HW.float()[None]
-        image = F.grid_sample(source, grid[None].to(source.device), "bilinear", "zeros", False)[0]
-        image = image.round_().clamp_(0, 255).to(torch.uint8)  # as the other samples
-        unshift = torch.eye(3, dtype=f64)
-        unshift[:2, 2] = torch.tensor([dx, dy], dtype=f64)
-        cam_from_cam = torch.eye(4, dtype=torch.float32, device=self.device)
-        cam_from_cam[:3, :3] = Rz.to(torch.float32)
-        K_out = K_new.to(device=K_crop_33.device, dtype=K_crop_33.dtype)
-        return image, K_out, cam_from_cam, sample_from_shift @ unshift
 
     def _multiview(
         self,
@@ -470,7 +435,7 @@ class FrameSampler:
         mapping_33: torch.Tensor | None = None,
     ) -> MultiViewTargets | None:
         """``mapping_33``: instead of the offsets, the (3, 3) affine map from the frame's
-        pixels at the training resolution to the sample's (``_augmented``)."""
+        pixels at the training resolution to the sample's (``training.augment``)."""
         if self.covis is None:  # only built for +multi losses
             raise RuntimeError("multi-view targets asked for, but the sampler has no co-visibility")
         cov = self.covis[i]
