@@ -359,12 +359,12 @@ class FrameSampler:
                     K = view.K_33
                     cams.append(view.cam_from_cam_44.to(self.device) @ self.cam_from_world_F44[i])
                     if o.multi:
-                        multis.append(self._multiview(i, 0, 0, mapping_33=view.frame_to_sample_33))
+                        multis.append(self._multiview(i, view.frame_to_sample_33))
                 else:
                     images.append(shifted[:, y0 : y0 + ch, x0 : x0 + cw])
                     cams.append(self.cam_from_world_F44[i])
                     if o.multi:
-                        multis.append(self._multiview(i, dx - x0, dy - y0))
+                        multis.append(self._multiview(i, (dx - x0, dy - y0)))
                 Ks.append(K)
                 windows.append((i, x0, y0))
         image_B3HW = torch.stack(images).float().div_(255.0)
@@ -393,7 +393,7 @@ class FrameSampler:
             K[1, 2] += dy
             Ks.append(K)
             if o.multi:
-                multis.append(self._multiview(i, dx, dy, (self.width, self.height)))
+                multis.append(self._multiview(i, (dx, dy), (self.width, self.height)))
         image_B3HW = torch.stack(images).float().div_(255.0)
         index = torch.as_tensor(frames, dtype=torch.int64, device=self.cam_from_world_F44.device)
         batch = TrainBatch(
@@ -429,24 +429,23 @@ class FrameSampler:
     def _multiview(
         self,
         i: int,
-        ox: int,
-        oy: int,
+        to_sample: tuple[int, int] | torch.Tensor,
         size: tuple[int, int] | None = None,
-        mapping_33: torch.Tensor | None = None,
     ) -> MultiViewTargets | None:
-        """``mapping_33``: instead of the offsets, the (3, 3) affine map from the frame's
-        pixels at the training resolution to the sample's (``training.augment``)."""
+        """``to_sample``: how the frame's pixels at the training resolution map to the
+        sample's, an offset (ox, oy) (shift and crop) or a (3, 3) affine map
+        (``training.augment``)."""
         if self.covis is None:  # only built for +multi losses
             raise RuntimeError("multi-view targets asked for, but the sampler has no co-visibility")
         cov = self.covis[i]
         if cov is None:
             return None
         cw, ch = size or self.sample_size
-        if mapping_33 is None:
-            xy = cov.kp_xy_K2 + torch.tensor([ox, oy], dtype=torch.float32, device=self.device)
-        else:
-            m = mapping_33.to(device=self.device, dtype=torch.float32)
+        if isinstance(to_sample, torch.Tensor):
+            m = to_sample.to(device=self.device, dtype=torch.float32)
             xy = cov.kp_xy_K2 @ m[:2, :2].T + m[:2, 2]
+        else:
+            xy = cov.kp_xy_K2 + torch.tensor(to_sample, dtype=torch.float32, device=self.device)
         inside = pixels_inside(xy, ch // OUTPUT_STRIDE, cw // OUTPUT_STRIDE)
         idx = torch.nonzero(inside).squeeze(1)
         if len(idx) == 0:
@@ -488,7 +487,7 @@ class FrameSampler:
             K = self.K_F33[n].clone()
             K[:, 0, 2] -= torch.tensor([w[1] for w in windows], dtype=K.dtype, device=K.device)
             K[:, 1, 2] -= torch.tensor([w[2] for w in windows], dtype=K.dtype, device=K.device)
-            neighbour_K_B33 = _pooled_K(K, self.options.photo_stride)
+            neighbour_K_B33 = _pooled_K(K, stride)
         return PhotometricTargets(
             image_B3hw=F.avg_pool2d(image_B3HW, self.options.photo_stride),
             neighbour_image_B3hw=neighbour_B3hw,
