@@ -242,3 +242,13 @@ def test_sift_baseline_needs_the_colmap_work_folder(prepared, tmp_path):
                 workdir=tmp_path / "nowhere",
             ),
         )
+
+
+def test_prepare_without_dense_writes_no_depth(synth_root, tmp_path):
+    out = tmp_path / "scene.h5"
+    prepare_scene(
+        PrepareConfig(
+            dataset=synth_root, out=out, neighbours=NEIGHBOURS, workdir=tmp_path / "w", dense=False
+        )
+    )
+    assert load_scene(out).dense is None

@@ -97,6 +97,24 @@ def register(app: typer.Typer) -> None:
                 "scene file recorded).",
             ),
         ] = None,
+        photometric: Annotated[
+            bool,
+            typer.Option(
+                "--photometric/--no-photometric",
+                help="Refine each pose by aligning the image to nearby training frames, "
+                "with the dense depth prepare computed (not in the paper); on when the "
+                "scene (--scene or --references) has it.",
+            ),
+        ] = True,
+        references: Annotated[
+            Path | None,
+            typer.Option(
+                "--references",
+                help="Scene file whose training frames refine the poses of loose images "
+                "(default: --scene).",
+                dir_okay=False,
+            ),
+        ] = None,
         camera: Annotated[
             Path | None,
             typer.Option(
@@ -181,6 +199,8 @@ def register(app: typer.Typer) -> None:
             ),
             method=method,
             workdir=workdir,
+            photometric=photometric,
+            references=references,
             device=device,
             seed=seed,
             batch_size=batch_size,

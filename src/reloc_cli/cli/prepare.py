@@ -53,6 +53,8 @@ def _render(summary) -> None:
         "observations dropped (reprojection)",
         str(counts.get("observations_dropped_reprojection", 0)),
     )
+    if "dense_frames" in counts:
+        table.add_row("training frames with dense depth", str(counts["dense_frames"]))
     for stage, seconds in summary.seconds.items():
         reused = " (reused)" if stage in summary.reused else ""
         table.add_row(f"time: {stage}{reused}", f"{seconds:.1f} s")
@@ -147,6 +149,14 @@ def register(app: typer.Typer) -> None:
                 "co-visibility, slower). (default: COLMAP's 0.0067)",
             ),
         ] = None,
+        dense: Annotated[
+            bool,
+            typer.Option(
+                "--dense/--no-dense",
+                help="Plane-sweep depth of the training frames from their images and poses, "
+                "which `localize` aligns each pose to (not in the paper; needs co-visibility).",
+            ),
+        ] = True,
         overwrite: Annotated[
             bool,
             typer.Option(
@@ -176,6 +186,7 @@ def register(app: typer.Typer) -> None:
             ),
             max_train_frames=max_train_frames,
             max_observations=max_observations,
+            dense=dense,
         )
         with prepare_bars(enabled=not quiet) as progress:
             summary = prepare_scene(config, progress)

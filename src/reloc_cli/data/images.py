@@ -45,6 +45,15 @@ def load_frame_rgb(frame: Frame) -> np.ndarray:
     return rgb
 
 
+def gray_at(frame: Frame, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """The frame's grey image (H, W) float32 in [0, 1] at ``scale`` and its K (3, 3)."""
+    rgb = load_frame_rgb(frame)
+    w, h = max(1, round(frame.width * scale)), max(1, round(frame.height * scale))
+    small = cv2.resize(rgb, (w, h), interpolation=cv2.INTER_AREA)
+    gray = cv2.cvtColor(small, cv2.COLOR_RGB2GRAY).astype(np.float32) / 255.0
+    return gray, scale_intrinsics(frame.K, w / frame.width, h / frame.height)
+
+
 def load_depth_m(frame: Frame) -> np.ndarray:
     """A frame's depth image -> float32 (H, W) metres, 0 where invalid.
 

@@ -14,7 +14,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -28,6 +28,7 @@ from reloc_cli.geometry import scale_intrinsics
 from reloc_cli.grid import cell_centres_pixels_np, grid_shape, input_size
 from reloc_cli.localization.inputs import QueryImage, loose_images, scene_images
 from reloc_cli.localization.output_checks import check_pose_outputs
+from reloc_cli.localization.photometric import PhotometricRefiner
 from reloc_cli.localization.pose_file import PoseRecord, write_pose_file
 from reloc_cli.progress import SILENT, ProgressSink, running
 from reloc_cli.solver.base import SOLVERS, SolverOptions, solve_pose
@@ -54,6 +55,11 @@ class LocalizeConfig:
     method: ``network`` (the learned localizer, ``model``), or ``sift``: the classical
         SIFT + PnP baseline over `prepare`'s COLMAP work folder (``workdir``, default
         the one the scene recorded; ``localization.sift_baseline``), no model needed.
+    photometric: refine each network pose by aligning the image to nearby training
+        frames (``localization.photometric``; not in the paper) when ``references``
+        (default: ``scene``) is a scene file with dense depth (``prepare --dense``).
+    references: the prepared scene whose training frames refine the poses of loose
+        images (default: ``scene``).
     """
 
     model: Path | None
@@ -73,6 +79,8 @@ class LocalizeConfig:
     every: int = 1
     method: str = "network"
     workdir: Path | None = None
+    photometric: bool = True
+    references: Path | None = None
 
 
 @dataclass(frozen=True)
@@ -88,6 +96,8 @@ class FrameResult:
     solver_ms: float
     inlier_mask: np.ndarray | None = field(default=None, repr=False, compare=False)
     """(h * w,) bool over the output cells, row-major: the final pose's inliers."""
+    refine: str = ""  # "refined", or why the photometric refinement kept RANSAC's pose
+    refine_ms: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -373,20 +383,57 @@ def _localize_network(
 ) -> list[FrameResult]:
     results: list[FrameResult | None] = [None] * len(queries)
     solved = 0
+    refiner = photometric_refiner(config)
     for batch in _batches(queries, model.image_height, config.batch_size):
+        rgbs = [_query_rgb(queries[i], load_image) for i in batch]
         prepared = [
-            prepare_image(_query_rgb(queries[i], load_image), queries[i].K, model.image_height)
-            for i in batch
+            prepare_image(rgb, queries[i].K, model.image_height)
+            for rgb, i in zip(rgbs, batch, strict=True)
         ]
         pred, ms = _forward(model, [img for img, _ in prepared], device)
         for j, i in enumerate(batch):
             img, K_net = prepared[j]
             size = (img.shape[1], img.shape[0])
             res = _solve_one(queries[i], i, pred[j], K_net, size, ms / len(batch), config)
+            if refiner is not None and res.record.ok:
+                res = _refined(res, refiner, rgbs[j], queries[i].K)
             results[i] = res
             solved += res.record.ok
             done(solved)
     return [r for r in results if r is not None]
+
+
+def photometric_refiner(config: LocalizeConfig) -> PhotometricRefiner | None:
+    """The refiner over ``config.references`` (or ``config.scene``), or None when off
+    or when that scene has no dense depth; an explicit ``references`` without dense
+    depth is an error."""
+    from reloc_cli.scene.io import load_scene
+
+    path = config.references if config.references is not None else config.scene
+    if not config.photometric or path is None:
+        return None
+    scene = load_scene(path)
+    if scene.dense is None or len(scene.dense.frames_F) == 0:
+        if config.references is not None:
+            raise InputError(
+                "scene file has no dense depth to refine poses with: run `reloc prepare` "
+                "again (with --dense, the default)",
+                path,
+            )
+        return None
+    return PhotometricRefiner(scene.frames, scene.dense, seed=config.seed)
+
+
+def _refined(
+    res: FrameResult, refiner: PhotometricRefiner, rgb: np.ndarray, K_native: np.ndarray
+) -> FrameResult:
+    t0 = time.perf_counter()
+    out = refiner.refine_frame_image(rgb, K_native, res.record.cam_from_world)
+    ms = (time.perf_counter() - t0) * 1e3
+    record = replace(res.record, cam_from_world=out.cam_from_world, ms=res.record.ms + ms)
+    return replace(
+        res, record=record, refine="refined" if out.refined else out.reason, refine_ms=ms
+    )
 
 
 def _localize_sift(
@@ -455,6 +502,18 @@ def _intrinsics_meta(config: LocalizeConfig) -> Any:
     return {"focal": config.focal} if config.focal is not None else {"K": config.intrinsics}
 
 
+def _photometric_meta(config: LocalizeConfig, summary: LocalizeSummary) -> dict[str, Any] | None:
+    tried = [f for f in summary.frames if f.refine]
+    if config.method != "network" or not tried:
+        return None
+    path = config.references if config.references is not None else config.scene
+    return {
+        "references": str(Path(path).resolve()) if path is not None else None,
+        "refined": sum(f.refine == "refined" for f in tried),
+        "kept_ransac_pose": sum(f.refine != "refined" for f in tried),
+    }
+
+
 def _side_content(
     config: LocalizeConfig,
     model: InferenceModel | None,
@@ -489,6 +548,7 @@ def _side_content(
         "intrinsics": _intrinsics_meta(config),
         "solver": config.solver,
         "solver_options": config.solver_options.to_dict(),
+        "photometric": _photometric_meta(config, summary),
         "seed": config.seed,
         "device": str(device) if device is not None else "cpu",
         "batch_size": config.batch_size,
@@ -513,6 +573,8 @@ def _side_content(
                 "input_size": list(f.input_size),
                 "network_ms": finite(round(f.network_ms, 3)),
                 "solver_ms": finite(round(f.solver_ms, 3)),
+                "refine": f.refine or None,
+                "refine_ms": finite(round(f.refine_ms, 3)),
             }
             for f in summary.frames
         ],

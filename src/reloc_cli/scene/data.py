@@ -82,6 +82,30 @@ class CovisibilityTable:
 
 
 @dataclass(frozen=True)
+class DenseDepth:
+    """Depth maps of some training frames.
+
+    frames_F: (F,) int64, indices into ``SceneData.frames``.
+    depth_FHW: (F, H, W) float32, metres (camera z), NaN where not kept.
+    K_F33: (F, 3, 3) float64, intrinsics of each map (the frame's K at ``scale``).
+    scale: map size / native image size.
+    """
+
+    frames_F: np.ndarray
+    depth_FHW: np.ndarray
+    K_F33: np.ndarray
+    scale: float
+
+    def position(self, frame: int) -> int | None:
+        hits = np.nonzero(self.frames_F == frame)[0]
+        return int(hits[0]) if len(hits) else None
+
+    @property
+    def kept_share(self) -> float:
+        return float(np.isfinite(self.depth_FHW).mean()) if self.depth_FHW.size else 0.0
+
+
+@dataclass(frozen=True)
 class SceneData:
     """A prepared scene.
 
@@ -102,6 +126,7 @@ class SceneData:
     neighbour_index: np.ndarray
     covis: CovisibilityTable
     provenance: dict = field(default_factory=dict)
+    dense: DenseDepth | None = None
 
     @classmethod
     def bare(cls, name: str, root: Path, frames: list[Frame]) -> SceneData:

@@ -22,7 +22,7 @@ from reloc_cli.atomic import atomic_path
 from reloc_cli.data.frame import Frame
 from reloc_cli.errors import SceneFileError
 from reloc_cli.scene import schema as S
-from reloc_cli.scene.data import CovisibilityTable, SceneData
+from reloc_cli.scene.data import CovisibilityTable, DenseDepth, SceneData
 
 
 def _dataset(group: h5py.Group, name: str, data: np.ndarray) -> None:
@@ -114,6 +114,12 @@ def save_scene(path: str | Path, scene: SceneData) -> Path:
         _dataset(cv, S.COVIS_OBS_OFFSETS, np.asarray(covis.obs_offsets_N1, np.int64))
         _dataset(cv, S.COVIS_OBS_FRAME, np.asarray(covis.obs_frame_M, np.int64))
         _dataset(cv, S.COVIS_OBS_XY, np.asarray(covis.obs_xy_M2, np.float32).reshape(-1, 2))
+        if scene.dense is not None:
+            dn = h5.create_group(S.DENSE)
+            dn.attrs[S.ATTR_DENSE_SCALE] = float(scene.dense.scale)
+            _dataset(dn, S.DENSE_FRAMES, np.asarray(scene.dense.frames_F, np.int64))
+            _dataset(dn, S.DENSE_DEPTH, np.asarray(scene.dense.depth_FHW, np.float16))
+            _dataset(dn, S.DENSE_K, np.asarray(scene.dense.K_F33, np.float64).reshape(-1, 3, 3))
     return path
 
 
@@ -255,6 +261,7 @@ def _scene_from(h5: h5py.File, path: Path, root_override: Path | None) -> SceneD
     if len(covis.obs_frame_M) and (covis.obs_frame_M.min() < 0 or covis.obs_frame_M.max() >= n):
         raise SceneFileError("corrupt scene file: covis observation frame index out of range", path)
     provenance = json.loads(_text(h5.attrs.get(S.ATTR_PROVENANCE, "{}")))
+    dense = _dense_from(h5, n, path) if S.DENSE in h5 else None
     return SceneData(
         name=_text(h5.attrs.get(S.ATTR_NAME, path.stem)),
         root=root,
@@ -263,7 +270,23 @@ def _scene_from(h5: h5py.File, path: Path, root_override: Path | None) -> SceneD
         neighbour_index=np.asarray(nb[S.NEIGHBOUR_INDEX], np.int64),
         covis=covis,
         provenance=provenance,
+        dense=dense,
     )
+
+
+def _dense_from(h5: h5py.File, num_frames: int, path: Path) -> DenseDepth:
+    dn = _read_group(h5, S.DENSE, S.DENSE_DATASETS)
+    frames = np.asarray(dn[S.DENSE_FRAMES], np.int64)
+    depth = np.asarray(dn[S.DENSE_DEPTH], np.float32)
+    K = np.asarray(dn[S.DENSE_K], np.float64)
+    if depth.ndim != 3 or len(depth) != len(frames) or K.shape != (len(frames), 3, 3):
+        raise SceneFileError("corrupt scene file: dense arrays disagree in shape", path)
+    if len(frames) and (frames.min() < 0 or frames.max() >= num_frames):
+        raise SceneFileError("corrupt scene file: dense frame index out of range", path)
+    scale = float(h5[S.DENSE].attrs.get(S.ATTR_DENSE_SCALE, 0.0))
+    if not 0 < scale <= 1:
+        raise SceneFileError("corrupt scene file: dense scale missing or out of (0, 1]", path)
+    return DenseDepth(frames, depth, K, scale)
 
 
 def is_scene_file(path: str | Path) -> bool:

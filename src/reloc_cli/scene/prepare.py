@@ -10,7 +10,7 @@ from __future__ import annotations
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +24,7 @@ from reloc_cli.progress import SILENT, ProgressSink
 from reloc_cli.scene import preflight
 from reloc_cli.scene.colmap_steps import MATCHERS, ColmapOptions
 from reloc_cli.scene.data import SceneData
+from reloc_cli.scene.dense import DenseOptions, dense_depth
 from reloc_cli.scene.io import save_scene
 from reloc_cli.scene.neighbours import build_neighbours
 from reloc_cli.scene.tracks import (
@@ -58,6 +59,9 @@ class PrepareConfig:
         point with the frame's pose are dropped.
     max_observations: observations kept per keypoint, spread evenly along its track
         (None: all). Bounds the file for long video tracks.
+    dense: compute the training frames' plane-sweep depth (``scene.dense``, stage
+        ``dense``) that `localize` aligns queries to; needs co-visibility (its depth
+        range comes from the triangulated points).
     """
 
     dataset: Path
@@ -73,6 +77,8 @@ class PrepareConfig:
     max_train_frames: int | None = None
     max_reproj_error_px: float = DEFAULT_MAX_REPROJ_ERROR_PX
     max_observations: int | None = DEFAULT_MAX_OBSERVATIONS
+    dense: bool = True
+    dense_options: DenseOptions = field(default_factory=DenseOptions)
 
     def __post_init__(self) -> None:
         if self.format not in FORMATS:
@@ -359,5 +365,14 @@ def _build(config: PrepareConfig, stages: _Stages) -> _Built:
         covis=table,
         provenance=_provenance(config, layout, counts, covis, units),
     )
+    if config.dense and config.covis != "none":
+        train = [i for i, f in enumerate(frames) if f.split == "train"]
+        with stages.stage("dense", total=2 * len(train)):
+            dense = dense_depth(
+                frames, table, train, config.dense_options,
+                lambda done, total: stages.update("dense", done, total),
+            )  # fmt: skip
+        counts["dense_frames"] = len(dense.frames_F)
+        scene = replace(scene, dense=dense)
     messages = unit_messages + covis.messages + _dropped_message(stats, config.max_reproj_error_px)
     return _Built(scene, stats, counts, config.covis, covis, messages)

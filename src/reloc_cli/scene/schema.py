@@ -80,6 +80,14 @@ COVIS_OBS_FRAME = "obs_frame"  # (M,) int64
 COVIS_OBS_XY = "obs_xy"  # (M, 2) float32
 ATTR_COVIS_SOURCE = "source"  # "colmap", "model" or "none"
 
+# /dense (optional): plane-sweep depth of training frames (scene.dense), NaN = not kept.
+DENSE = "dense"
+DENSE_FRAMES = "frames"  # (F,) int64 into /frames
+DENSE_DEPTH = "depth"  # (F, H, W) float16, metres (camera z)
+DENSE_K = "K"  # (F, 3, 3) float64, intrinsics of each map
+ATTR_DENSE_SCALE = "scale"  # map size / native image size
+DENSE_DATASETS = (DENSE_FRAMES, DENSE_DEPTH, DENSE_K)
+
 COVIS_DATASETS = (
     COVIS_KP_OFFSETS,
     COVIS_KP_XY,
