@@ -4,6 +4,8 @@ training frame has neighbours a few centimetres to decimetres away."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import cv2
 import numpy as np
 import pytest
@@ -96,3 +98,33 @@ def test_photometric_refinement_recovers_a_perturbed_test_pose(prepared):
     t, r = np.array(errors).T
     close = (t < 0.01) & (r < 0.3)
     assert close.mean() >= 0.75, errors
+
+
+def test_localize_refines_with_the_scene_that_has_dense_depth(prepared, tmp_path):
+    """localize's choice of references: --scene by default, --references for loose
+    images, none with --no-photometric; a references file without dense depth is a
+    one-line error naming it."""
+    from reloc_cli.errors import InputError
+    from reloc_cli.localization.localize import LocalizeConfig, photometric_refiner
+
+    config, _, _ = prepared
+    scene_path = Path(config.out)
+    on = photometric_refiner(LocalizeConfig(model=None, out=tmp_path / "p.txt", scene=scene_path))
+    assert on is not None and len(on.dense.frames_F) > 0
+    off = LocalizeConfig(model=None, out=tmp_path / "p.txt", scene=scene_path, photometric=False)
+    assert photometric_refiner(off) is None
+    loose = LocalizeConfig(model=None, out=tmp_path / "p.txt", references=scene_path)
+    assert photometric_refiner(loose) is not None
+    bare = tmp_path / "bare.h5"
+    prepare_scene(
+        PrepareConfig(
+            dataset=config.dataset, out=bare, neighbours=3, workdir=config.resolved_workdir,
+            dense=False,
+        )
+    )  # fmt: skip
+    assert (
+        photometric_refiner(LocalizeConfig(model=None, out=tmp_path / "p.txt", scene=bare)) is None
+    )
+    with pytest.raises(InputError) as info:
+        photometric_refiner(LocalizeConfig(model=None, out=tmp_path / "p.txt", references=bare))
+    assert str(bare) in str(info.value) and "\n" not in str(info.value)

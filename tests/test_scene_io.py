@@ -200,3 +200,34 @@ def test_interrupted_save_keeps_the_old_file(tmp_path, monkeypatch):
         save_scene(path, _scene(tmp_path, seed=2))
     assert path.read_bytes() == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["scene.h5"]  # no temporary left
+
+
+def _with_dense(scene: SceneData) -> SceneData:
+    from dataclasses import replace
+
+    from reloc_cli.scene.data import DenseDepth
+
+    depth = np.full((2, 6, 8), np.nan, np.float32)
+    depth[0, 2:4, 3:6] = 2.5
+    depth[1, 1, 1] = 0.75
+    K = np.stack([np.diag([10.0, 10.0, 1.0])] * 2)
+    return replace(scene, dense=DenseDepth(np.array([0, 2]), depth, K, 0.5))
+
+
+def test_dense_depth_round_trip(tmp_path):
+    scene = _with_dense(_scene(tmp_path / "data"))
+    loaded = load_scene(save_scene(tmp_path / "scene.h5", scene))
+    _assert_same(scene, loaded)
+    assert loaded.dense is not None and loaded.dense.scale == 0.5
+    np.testing.assert_array_equal(loaded.dense.frames_F, [0, 2])
+    np.testing.assert_array_equal(loaded.dense.depth_FHW, scene.dense.depth_FHW)  # NaN too
+    np.testing.assert_array_equal(loaded.dense.K_F33, scene.dense.K_F33)
+    assert loaded.dense.position(2) == 1 and loaded.dense.position(1) is None
+    assert load_scene(save_scene(tmp_path / "plain.h5", _scene(tmp_path / "data"))).dense is None
+
+
+def test_dense_frame_index_out_of_range(tmp_path):
+    path = save_scene(tmp_path / "scene.h5", _with_dense(_scene(tmp_path)))
+    with h5py.File(path, "a") as h5:
+        h5[schema.DENSE][schema.DENSE_FRAMES][1] = 99
+    assert "dense frame index out of range" in _error(path)

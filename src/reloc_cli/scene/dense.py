@@ -52,9 +52,13 @@ MAX_AXIS_ANGLE_DEG = 30.0
 
 @dataclass(frozen=True)
 class DenseOptions:
+    """Chosen on hololens-cafe's validation split (benchmarks/photo_refine.py): 32
+    planes and 4 neighbours refined as many validation frames as 64 and 6, in 40%
+    of the time."""
+
     scale: float = 0.5
-    planes: int = 64
-    neighbours: int = 6
+    planes: int = 32
+    neighbours: int = 4
 
     def __post_init__(self) -> None:
         from reloc_cli.errors import ConfigError
