@@ -95,6 +95,22 @@ def _rotation(w_3: np.ndarray) -> np.ndarray:
     return R
 
 
+def _project(
+    X_N3: np.ndarray, cam_from_world: np.ndarray, K: np.ndarray, size_WH: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Camera points Xc (N, 3), pixels u, v (N,) and the mask of those in front and
+    inside the image with a 1-2 px margin (N,) bool."""
+    Xc = X_N3 @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
+    Z = Xc[:, 2]
+    ok = Z > 0.05
+    Zs = np.where(ok, Z, 1.0)
+    u = K[0, 0] * Xc[:, 0] / Zs + K[0, 2]
+    v = K[1, 1] * Xc[:, 1] / Zs + K[1, 2]
+    W, H = size_WH
+    ok &= (u > 1) & (u < W - 2) & (v > 1) & (v < H - 2)
+    return Xc, u, v, ok
+
+
 def correlation(
     img_HW: np.ndarray, K: np.ndarray, cam_from_world: np.ndarray, references: list[_Reference]
 ) -> float:
@@ -102,14 +118,7 @@ def correlation(
     points (level 0) with theirs; -1 with fewer than MIN_POINTS in view."""
     X_N3 = np.concatenate([r.points_world_N3 for r in references])
     I_ref = np.concatenate([r.intensity_per_level[0] for r in references])
-    Xc = X_N3 @ cam_from_world[:3, :3].T + cam_from_world[:3, 3]
-    Z = Xc[:, 2]
-    ok = Z > 0.05
-    Zs = np.where(ok, Z, 1.0)
-    u = K[0, 0] * Xc[:, 0] / Zs + K[0, 2]
-    v = K[1, 1] * Xc[:, 1] / Zs + K[1, 2]
-    H, W = img_HW.shape
-    ok &= (u > 1) & (u < W - 2) & (v > 1) & (v < H - 2)
+    _, u, v, ok = _project(X_N3, cam_from_world, K, (img_HW.shape[1], img_HW.shape[0]))
     if ok.sum() < MIN_POINTS:
         return -1.0
     c = np.corrcoef(_sample(img_HW, u[ok], v[ok]), I_ref[ok])[0, 1]
@@ -122,34 +131,27 @@ def align(
     cam_from_world_0: np.ndarray,
     references: list[_Reference],
     iterations: int,
-) -> tuple[np.ndarray, int] | None:
-    """Step 3: (refined cam_from_world (4, 4), points in view at the end), or None when
-    fewer than MIN_POINTS project into the query. K_query is at level 0."""
+) -> np.ndarray | None:
+    """Step 3: the refined cam_from_world (4, 4), or None when fewer than MIN_POINTS
+    project into the query. K_query is at level 0."""
     T = np.asarray(cam_from_world_0, np.float64).copy()
     n_ref = len(references)
     gain, bias = np.ones(n_ref), np.zeros(n_ref)
     X_N3 = np.concatenate([r.points_world_N3 for r in references])
     owner_N = np.concatenate([np.full(len(r.points_world_N3), i) for i, r in enumerate(references)])
     base_w, base_h = query_pyramid[0].shape[1], query_pyramid[0].shape[0]
-    in_view = 0
     for level in reversed(range(len(query_pyramid))):
         img = query_pyramid[level]
         H, W = img.shape
         K = scale_intrinsics(K_query, W / base_w, H / base_h)
-        fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+        fx, fy = K[0, 0], K[1, 1]
         gx_HW, gy_HW = _gradients(img)
         I_ref_N = np.concatenate([r.intensity_per_level[level] for r in references])
         for _ in range(iterations):
-            Xc = X_N3 @ T[:3, :3].T + T[:3, 3]
-            Z = Xc[:, 2]
-            ok = Z > 0.05
-            Zs = np.where(ok, Z, 1.0)
-            u, v = fx * Xc[:, 0] / Zs + cx, fy * Xc[:, 1] / Zs + cy
-            ok &= (u > 1) & (u < W - 2) & (v > 1) & (v < H - 2)
-            in_view = int(ok.sum())
-            if in_view < MIN_POINTS:
+            Xc, u, v, ok = _project(X_N3, T, K, (W, H))
+            if ok.sum() < MIN_POINTS:
                 return None
-            X, Y, iz = Xc[ok, 0], Xc[ok, 1], 1.0 / Z[ok]
+            X, Y, iz = Xc[ok, 0], Xc[ok, 1], 1.0 / Xc[ok, 2]
             o = owner_N[ok]
             uu, vv = u[ok], v[ok]
             r_N = _sample(img, uu, vv) - (gain[o] * I_ref_N[ok] + bias[o])
@@ -180,7 +182,7 @@ def align(
             bias += delta[7::2]
             if np.linalg.norm(delta[:3]) < 1e-5 and np.linalg.norm(delta[3:6]) < 1e-6:
                 break
-    return T, in_view
+    return T
 
 
 class PhotometricRefiner:
@@ -256,7 +258,7 @@ class PhotometricRefiner:
         out = align(_pyramid(gray_HW, self.options.levels), K, T0, refs, self.options.iterations)
         if out is None:
             return RefineResult(T0, False, "too few reference points in view", 0.0, 0.0)
-        T, _ = out
+        T = out
         if not np.isfinite(T).all():
             return RefineResult(T0, False, "did not converge", 0.0, 0.0)
         moved, turned = pose_errors(T, T0)
