@@ -252,3 +252,31 @@ def test_prepare_without_dense_writes_no_depth(synth_root, tmp_path):
         )
     )
     assert load_scene(out).dense is None
+
+
+def test_sift_matching_in_blocks_matches_all_at_once(monkeypatch):
+    """The map matching computes its similarity matrix in blocks of queries; the
+    matches do not depend on the block size (here 1 query, 7 queries, all at once)."""
+    from reloc_cli.localization import sift_baseline
+
+    rng = np.random.default_rng(0)
+    points_P = rng.integers(0, 40, size=300)  # 300 descriptors of 40 points
+    map_desc = sift_baseline._normalise(rng.random((300, 128), dtype=np.float32))
+    # queries: noisy copies of map descriptors (matches) and random ones (mostly none)
+    query = np.concatenate(
+        [
+            map_desc[::5] + 0.02 * rng.random((60, 128), dtype=np.float32),
+            rng.random((40, 128), dtype=np.float32),
+        ]
+    )
+    query = sift_baseline._normalise(query)
+    sift_map = sift_baseline.SiftMap(map_desc, points_P, rng.random((40, 3)), 4096, None)
+    results = []
+    for block_bytes in (4 * 300, 7 * 4 * 300, 2**30):
+        monkeypatch.setattr(sift_baseline, "_BLOCK_BYTES", block_bytes)
+        results.append(sift_baseline.match_to_map(query, sift_map))
+    q0, p0 = results[0]
+    assert len(q0) >= 50 and set(q0[q0 < 60]) <= set(range(60))
+    assert np.array_equal(points_P[::5][q0[q0 < 60]], p0[q0 < 60])  # each copy finds its point
+    for q, p in results[1:]:
+        assert np.array_equal(q, q0) and np.array_equal(p, p0)

@@ -34,6 +34,7 @@ from reloc_cli.solver.base import PoseEstimate, SolverOptions, solve_pose
 DEFAULT_THRESHOLD_PX = 8.0
 DEFAULT_RATIO = 0.8
 _TOP_K = 16
+_BLOCK_BYTES = 256 * 2**20
 
 
 @dataclass(frozen=True)
@@ -158,11 +159,19 @@ def match_to_map(
 
     if len(query_QD) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
-    sims = torch.from_numpy(query_QD) @ torch.from_numpy(sift_map.descriptors_MD).T
-    k = min(_TOP_K, sims.shape[1])
-    top_sim, top_idx = sims.topk(k, dim=1)
-    dist = torch.sqrt(torch.clamp(2.0 - 2.0 * top_sim, min=0.0)).numpy()
-    points = sift_map.point_M[top_idx.numpy()]
+    map_DM = torch.from_numpy(sift_map.descriptors_MD).T
+    k = min(_TOP_K, map_DM.shape[1])
+    # the similarity matrix in blocks of queries: (block, M) float32 at most
+    # _BLOCK_BYTES, where all Q x M at once took gigabytes on a large map
+    block = max(1, _BLOCK_BYTES // (4 * map_DM.shape[1]))
+    top_sim, top_idx = [], []
+    for start in range(0, len(query_QD), block):
+        sims = torch.from_numpy(query_QD[start : start + block]) @ map_DM
+        s, i = sims.topk(k, dim=1)
+        top_sim.append(s)
+        top_idx.append(i)
+    dist = torch.sqrt(torch.clamp(2.0 - 2.0 * torch.cat(top_sim), min=0.0)).numpy()
+    points = sift_map.point_M[torch.cat(top_idx).numpy()]
     q_keep, p_keep = [], []
     for q in range(len(query_QD)):
         best = points[q, 0]
