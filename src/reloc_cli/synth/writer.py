@@ -155,7 +155,8 @@ def _render_into(
         render_started = time.perf_counter()
         done = 0
         # PNG encoding (cv2 releases the GIL) overlaps the next frame's rendering.
-        with ThreadPoolExecutor(max_workers=WRITER_THREADS) as pool:
+        pool = ThreadPoolExecutor(max_workers=WRITER_THREADS)
+        try:
             pending: deque[Future] = deque()
             for plan in plans:
                 seq_folder = folder / plan.name
@@ -176,6 +177,10 @@ def _render_into(
                     progress.update("rendering", advance=1, frames_per_s=fps)
             while pending:
                 pending.popleft().result()
+        finally:
+            # on an interrupt (SIGTERM, Ctrl-C) the queued frames are dropped, not
+            # written, and the running ones finish before the caller removes the folder
+            pool.shutdown(wait=True, cancel_futures=True)
     _write_splits(folder, plans)
     (folder / "intrinsics.txt").write_text(format_matrix(K))
     return describe(config, scene, plans, K, np.concatenate([d.ravel() for d in depth_samples]))
