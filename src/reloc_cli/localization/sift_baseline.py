@@ -14,6 +14,7 @@ poses held fixed and their tracks.
 3. **Matching**: each query descriptor's nearest map descriptor by L2 distance, kept
    when it beats the nearest descriptor of any *other* point by Lowe's ratio
    (``ratio``, 0.8); one query keypoint gives at most one 2D-3D correspondence.
+   The similarities are computed in blocks of queries (at most 256 MB at a time).
 4. **Pose**: pycolmap's LO-RANSAC P3P with non-linear refinement on the inliers
    (``solver.pycolmap_solver``), threshold ``threshold_px`` in native pixels.
 
