@@ -276,7 +276,7 @@ def test_sift_matching_in_blocks_matches_all_at_once(monkeypatch):
         monkeypatch.setattr(sift_baseline, "_BLOCK_BYTES", block_bytes)
         results.append(sift_baseline.match_to_map(query, sift_map))
     q0, p0 = results[0]
-    assert len(q0) >= 50 and set(q0[q0 < 60]) <= set(range(60))
+    assert (q0 < 60).sum() >= 50  # most of the 60 copies pass the ratio test
     assert np.array_equal(points_P[::5][q0[q0 < 60]], p0[q0 < 60])  # each copy finds its point
     for q, p in results[1:]:
         assert np.array_equal(q, q0) and np.array_equal(p, p0)
