@@ -100,6 +100,43 @@ def test_photometric_refinement_recovers_a_perturbed_test_pose(prepared):
     assert close.mean() >= 0.75, errors
 
 
+def test_pyramid_levels_keep_the_coarsest_level_32_pixels_wide():
+    from reloc_cli.localization.photometric import pyramid_levels
+
+    assert [pyramid_levels(w) for w in (20, 63, 64, 160, 270, 320, 960)] == [1, 1, 2, 3, 4, 4, 5]
+    assert pyramid_levels(270, levels=2) == 2
+
+
+def test_a_second_round_refines_from_the_first_rounds_pose(prepared):
+    """localization.photometric step 5: two rounds give what one round from the first
+    round's pose gives, counted from T0; a round that is not kept keeps the last
+    kept pose."""
+    from reloc_cli.data.images import load_frame_rgb
+    from reloc_cli.geometry import pose_errors
+    from reloc_cli.localization.photometric import PhotometricRefiner, RefineOptions
+
+    _, _, scene = prepared
+    one = PhotometricRefiner(scene.frames, scene.dense, RefineOptions(rounds=1))
+    two = PhotometricRefiner(scene.frames, scene.dense, RefineOptions(rounds=2))
+    frame = scene.frames[int(scene.split_indices("test")[0])]
+    rgb = load_frame_rgb(frame)
+    start = _perturbed(frame.cam_from_world, np.array([0.04, -0.03, 0.03]), 2.0)
+    first = one.refine_frame_image(rgb, frame.K, start)
+    assert first.refined and first.rounds == 1, first
+    again = one.refine_frame_image(rgb, frame.K, first.cam_from_world)
+    both = two.refine_frame_image(rgb, frame.K, start)
+    assert both.refined
+    if again.refined:
+        assert both.rounds == 2
+        np.testing.assert_allclose(both.cam_from_world, again.cam_from_world, atol=1e-12)
+    else:
+        assert both.rounds == 1
+        np.testing.assert_allclose(both.cam_from_world, first.cam_from_world, atol=1e-12)
+    moved, turned = pose_errors(both.cam_from_world, start)
+    assert (both.moved_m, both.turned_deg) == pytest.approx((moved, turned))
+    assert pose_errors(both.cam_from_world, frame.cam_from_world)[0] < 0.02
+
+
 def test_localize_refines_with_the_scene_that_has_dense_depth(prepared, tmp_path):
     """localize's choice of references: --scene by default, --references for loose
     images, none with --no-photometric; a references file without dense depth is a

@@ -15,13 +15,17 @@ For a query with RANSAC's cam_from_world T0:
 3. Gauss-Newton over the query's pose (a left increment in the camera frame) and a
    gain and bias per reference, minimising the Huber (0.04) sum of
    I_query(pi(T X)) - (gain_r I_ref + bias_r) over the points that project inside
-   the query, ``iterations`` steps per level of a ``levels``-level pyramid, coarse to
-   fine, at the scale of the dense maps.
+   the query, ``iterations`` steps per level of a pyramid, coarse to fine, at the
+   scale of the dense maps. The pyramid has as many levels as keep its coarsest
+   image at least ``MIN_COARSE_WIDTH`` pixels wide (``levels`` fixes it).
 4. The refined pose is kept only when it moved at most ``max_move_m`` and 10
    degrees from T0, at least 50 points stayed in view, and the query's intensities
    at the points correlate with the references' by at least 0.5 and by more than at
    T0 (Pearson, per point, pooled); otherwise T0 stands (``RefineResult.reason``
    says why).
+5. A kept pose is refined again from step 1 (references chosen anew, nearest it),
+   up to ``rounds`` rounds in all; a round that is not kept ends the rounds with
+   the last kept pose.
 """
 
 from __future__ import annotations
@@ -41,15 +45,31 @@ MIN_GRADIENT = 0.01
 MIN_POINTS = 50
 MAX_TURN_DEG = 10.0
 MIN_CORRELATION = 0.5
+MIN_COARSE_WIDTH = 32
+"""The coarsest pyramid level is at least this wide (pixels): 4 levels on
+hololens-cafe's 270x180 dense maps, 3 on the demo's 160x120 (docs/results.md, "Two
+rounds and a coarser pyramid")."""
 
 
 @dataclass(frozen=True)
 class RefineOptions:
     refs: int = 3
     points: int = 3000
-    levels: int = 3
+    levels: int | None = None  # None: pyramid_levels(map width)
     iterations: int = 20
-    max_move_m: float = 0.5
+    max_move_m: float = 0.5  # per round
+    rounds: int = 2
+
+
+def pyramid_levels(width: int, levels: int | None = None) -> int:
+    """``levels``, or as many levels as keep the coarsest at least MIN_COARSE_WIDTH
+    pixels wide (at least 1) for an image ``width`` pixels wide."""
+    if levels is not None:
+        return levels
+    n = 1
+    while width // 2**n >= MIN_COARSE_WIDTH:
+        n += 1
+    return n
 
 
 @dataclass(frozen=True)
@@ -57,8 +77,9 @@ class RefineResult:
     cam_from_world: np.ndarray  # (4, 4): refined, or T0 when not kept
     refined: bool
     reason: str  # "" when refined
-    moved_m: float
+    moved_m: float  # from T0, over all kept rounds
     turned_deg: float
+    rounds: int = 0  # rounds kept
 
 
 @dataclass(frozen=True)
@@ -203,6 +224,7 @@ class PhotometricRefiner:
         self._centres_F3 = world_from_cam[:, :3, 3] if len(world_from_cam) else np.zeros((0, 3))
         self._axes_F3 = world_from_cam[:, :3, 2] if len(world_from_cam) else np.zeros((0, 3))
         self._cache: dict[int, _Reference | None] = {}
+        self.levels = pyramid_levels(self.map_size[0], options.levels)
 
     @property
     def map_size(self) -> tuple[int, int]:
@@ -227,7 +249,7 @@ class PhotometricRefiner:
             z = depth[vv, uu].astype(np.float64)
             X_cam = np.stack([(uu - K[0, 2]) / K[0, 0] * z, (vv - K[1, 2]) / K[1, 1] * z, z], 1)
             wc = frame.world_from_cam
-            pyr = _pyramid(gray, self.options.levels)
+            pyr = _pyramid(gray, self.levels)
             levels = []
             for img in pyr:
                 s = img.shape[1] / gray.shape[1]
@@ -250,24 +272,42 @@ class PhotometricRefiner:
     def refine(
         self, gray_HW: np.ndarray, K: np.ndarray, cam_from_world_0: np.ndarray
     ) -> RefineResult:
-        """Refine T0 for a query grey image (at ``map_size``) with intrinsics K (3, 3)."""
+        """Refine T0 for a query grey image (at ``map_size``) with intrinsics K (3, 3):
+        steps 1-4 for up to ``rounds`` rounds (step 5)."""
         T0 = np.asarray(cam_from_world_0, np.float64)
+        pyramid = _pyramid(gray_HW, self.levels)
+        T, kept = T0, 0
+        for _ in range(self.options.rounds):
+            T_next, reason = self._round(pyramid, K, T)
+            if reason:
+                if kept == 0:
+                    moved, turned = pose_errors(T_next, T) if T_next is not None else (0.0, 0.0)
+                    return RefineResult(T0, False, reason, moved, turned)
+                break
+            T, kept = T_next, kept + 1
+        moved, turned = pose_errors(T, T0)
+        return RefineResult(T, True, "", moved, turned, kept)
+
+    def _round(
+        self, pyramid: list[np.ndarray], K: np.ndarray, T0: np.ndarray
+    ) -> tuple[np.ndarray | None, str]:
+        """Steps 1-4 from T0: (the refined pose, "") when kept, else (the pose it
+        reached or None, why it is not kept)."""
         refs = [r for p in self.references_for(T0) if (r := self._reference(p)) is not None]
         if not refs:
-            return RefineResult(T0, False, "no reference frame faces this pose", 0.0, 0.0)
-        out = align(_pyramid(gray_HW, self.options.levels), K, T0, refs, self.options.iterations)
-        if out is None:
-            return RefineResult(T0, False, "too few reference points in view", 0.0, 0.0)
-        T = out
+            return None, "no reference frame faces this pose"
+        T = align(pyramid, K, T0, refs, self.options.iterations)
+        if T is None:
+            return None, "too few reference points in view"
         if not np.isfinite(T).all():
-            return RefineResult(T0, False, "did not converge", 0.0, 0.0)
+            return None, "did not converge"
         moved, turned = pose_errors(T, T0)
         if moved > self.options.max_move_m or turned > MAX_TURN_DEG:
-            return RefineResult(T0, False, "moved too far", moved, turned)
-        before, after = (correlation(gray_HW, K, P, refs) for P in (T0, T))
+            return T, "moved too far"
+        before, after = (correlation(pyramid[0], K, P, refs) for P in (T0, T))
         if after < MIN_CORRELATION or after <= before:
-            return RefineResult(T0, False, "images do not agree there", moved, turned)
-        return RefineResult(T, True, "", moved, turned)
+            return T, "images do not agree there"
+        return T, ""
 
     def refine_frame_image(
         self, rgb_HW3: np.ndarray, K_native: np.ndarray, cam_from_world_0: np.ndarray
