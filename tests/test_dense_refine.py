@@ -137,6 +137,27 @@ def test_a_second_round_refines_from_the_first_rounds_pose(prepared):
     assert pose_errors(both.cam_from_world, frame.cam_from_world)[0] < 0.02
 
 
+def test_the_move_limit_holds_for_the_rounds_together(prepared, monkeypatch):
+    """Rounds that each move 0.3 m: the second would end 0.6 m from T0, past the
+    0.5 m limit, so it is not kept and the first round's pose stands."""
+    from reloc_cli.localization.photometric import PhotometricRefiner, RefineOptions
+
+    _, _, scene = prepared
+    refiner = PhotometricRefiner(scene.frames, scene.dense, RefineOptions(rounds=3))
+
+    def shifted(pyramid, K, T):
+        out = T.copy()
+        out[0, 3] += 0.3
+        return out, ""
+
+    monkeypatch.setattr(refiner, "_round", shifted)
+    T0 = scene.frames[int(scene.split_indices("test")[0])].cam_from_world
+    out = refiner.refine(np.zeros((120, 160), np.float32), np.eye(3), T0)
+    assert out.refined and out.rounds == 1
+    assert out.moved_m == pytest.approx(0.3)
+    np.testing.assert_allclose(out.cam_from_world[0, 3], T0[0, 3] + 0.3)
+
+
 def test_localize_refines_with_the_scene_that_has_dense_depth(prepared, tmp_path):
     """localize's choice of references: --scene by default, --references for loose
     images, none with --no-photometric; a references file without dense depth is a

@@ -18,14 +18,14 @@ For a query with RANSAC's cam_from_world T0:
    the query, ``iterations`` steps per level of a pyramid, coarse to fine, at the
    scale of the dense maps. The pyramid has as many levels as keep its coarsest
    image at least ``MIN_COARSE_WIDTH`` pixels wide (``levels`` fixes it).
-4. The refined pose is kept only when it moved at most ``max_move_m`` and 10
+4. The refined pose is kept only when it lies at most ``max_move_m`` and 10
    degrees from T0, at least 50 points stayed in view, and the query's intensities
    at the points correlate with the references' by at least 0.5 and by more than at
-   T0 (Pearson, per point, pooled); otherwise T0 stands (``RefineResult.reason``
-   says why).
+   the round's start (Pearson, per point, pooled); otherwise T0 stands
+   (``RefineResult.reason`` says why).
 5. A kept pose is refined again from step 1 (references chosen anew, nearest it),
-   up to ``rounds`` rounds in all; a round that is not kept ends the rounds with
-   the last kept pose.
+   up to ``rounds`` rounds in all; a round that is not kept (step 4, the move
+   still counted from T0) ends the rounds with the last kept pose.
 """
 
 from __future__ import annotations
@@ -57,7 +57,7 @@ class RefineOptions:
     points: int = 3000
     levels: int | None = None  # None: pyramid_levels(map width)
     iterations: int = 20
-    max_move_m: float = 0.5  # per round
+    max_move_m: float = 0.5  # from T0, all rounds together
     rounds: int = 2
 
 
@@ -284,9 +284,15 @@ class PhotometricRefiner:
                     moved, turned = pose_errors(T_next, T) if T_next is not None else (0.0, 0.0)
                     return RefineResult(T0, False, reason, moved, turned)
                 break
+            if kept and not self._within_reach(T_next, T0):
+                break  # the rounds together moved too far from T0
             T, kept = T_next, kept + 1
         moved, turned = pose_errors(T, T0)
         return RefineResult(T, True, "", moved, turned, kept)
+
+    def _within_reach(self, T: np.ndarray, T0: np.ndarray) -> bool:
+        moved, turned = pose_errors(T, T0)
+        return moved <= self.options.max_move_m and turned <= MAX_TURN_DEG
 
     def _round(
         self, pyramid: list[np.ndarray], K: np.ndarray, T0: np.ndarray
@@ -301,8 +307,7 @@ class PhotometricRefiner:
             return None, "too few reference points in view"
         if not np.isfinite(T).all():
             return None, "did not converge"
-        moved, turned = pose_errors(T, T0)
-        if moved > self.options.max_move_m or turned > MAX_TURN_DEG:
+        if not self._within_reach(T, T0):
             return T, "moved too far"
         before, after = (correlation(pyramid[0], K, P, refs) for P in (T0, T))
         if after < MIN_CORRELATION or after <= before:
