@@ -89,7 +89,7 @@ def test_fast_changes_exactly_the_documented_options() -> None:
 
 def test_explicit_options_win_over_the_recipe() -> None:
     config = build_config(Path("s.h5"), Path("run"), recipe="fast", lr=1e-4, arch=None)
-    assert config.optim.lr == 1e-4 and config.model.arch == "half" and config.recipe == "fast"
+    assert config.optim.lr == 1e-4 and config.model.arch == "quarter" and config.recipe == "fast"
 
 
 def test_warmup_and_cosine_schedule() -> None:
@@ -118,21 +118,21 @@ def test_fast_recipe_smoke_run_lowers_the_loss(tmp_path: Path) -> None:
 
 
 def test_fast_warm_start_follows_a_longer_run() -> None:
-    longer = build_config(Path("s.h5"), Path("run"), recipe="fast", iterations=16000)
-    assert longer.losses.warm_iterations == 16000
+    longer = build_config(Path("s.h5"), Path("run"), recipe="fast", iterations=24000)
+    assert longer.losses.warm_iterations == 24000
     explicit = build_config(
-        Path("s.h5"), Path("run"), recipe="fast", iterations=16000, warm_iterations=500
+        Path("s.h5"), Path("run"), recipe="fast", iterations=24000, warm_iterations=500
     )
     assert explicit.losses.warm_iterations == 500
     # the paper recipe has no warm start, whatever the length
-    assert build_config(Path("s.h5"), Path("run"), iterations=16000).losses.warm_iterations == 0
+    assert build_config(Path("s.h5"), Path("run"), iterations=24000).losses.warm_iterations == 0
 
 
 def test_resuming_a_longer_fast_run_keeps_its_warm_start(monkeypatch) -> None:
-    stored = build_config(Path("s.h5"), Path("run"), recipe="fast", iterations=16000)
+    stored = build_config(Path("s.h5"), Path("run"), recipe="fast", iterations=24000)
     monkeypatch.setattr("reloc_cli.training.checkpoint.stored_config", lambda _path: stored)
-    resumed = build_config(Path("s.h5"), Path("run"), recipe="fast", resume=True, iterations=16000)
-    assert resumed.losses.warm_iterations == 16000 and resumed.run.resume
+    resumed = build_config(Path("s.h5"), Path("run"), recipe="fast", resume=True, iterations=24000)
+    assert resumed.losses.warm_iterations == 24000 and resumed.run.resume
     assert dataclasses.replace(resumed, resume=False) == stored
 
 

@@ -446,18 +446,18 @@ def validate(c: SimpleNamespace) -> None:
 
 
 FAST_CAP_MINUTES = 14.0
-"""The fast recipe's time cap: its 9000 steps, or as many as 14 minutes of training
-allow on a slower machine (a float32-only CPU runs about half as many steps a
-second as one with native bfloat16), the schedule decayed either way."""
+"""The fast recipe's time cap: its 16000 steps, or as many as 14 minutes of training
+allow on a slower machine (a float32-only CPU runs fewer steps a second than one
+with native bfloat16), the schedule decayed either way."""
 
 # The fast recipe: the best measured on this CPU so far (docs/results.md, "Fast
 # training"). It never changes the loss spec; it adds the triangulated warm start
 # (not in the paper) for the whole run, because without it depth runs away.
 _FAST: dict[str, Any] = {
-    "arch": "half",
+    "arch": "quarter",
     "image_height": 240,
     "height_from_scene": True,
-    "iterations": 9000,
+    "iterations": 16000,
     "cap_minutes": FAST_CAP_MINUTES,
     "lr": 1e-3,
     "warmup_iterations": 200,
@@ -465,7 +465,7 @@ _FAST: dict[str, Any] = {
     "batch_size": 2,
     "crop_size": (160, 120),
     "crops_per_frame": 1,
-    "warm_iterations": 9000,
+    "warm_iterations": 16000,
     # the single-view term 100x heavier against the multi-view term and the warm
     # start than at the paper's 60 and 1e4 (Adam ignores the loss's overall scale)
     "lambda_multi": 0.6,
