@@ -295,21 +295,22 @@ class PhotometricRefiner:
         return moved <= self.options.max_move_m and turned <= MAX_TURN_DEG
 
     def _round(
-        self, pyramid: list[np.ndarray], K: np.ndarray, T0: np.ndarray
+        self, pyramid: list[np.ndarray], K: np.ndarray, start: np.ndarray
     ) -> tuple[np.ndarray | None, str]:
-        """Steps 1-4 from T0: (the refined pose, "") when kept, else (the pose it
-        reached or None, why it is not kept)."""
-        refs = [r for p in self.references_for(T0) if (r := self._reference(p)) is not None]
+        """Steps 1-4 from the round's start pose: (the refined pose, "") when kept,
+        else (the pose it reached or None, why it is not kept). ``refine`` checks the
+        move from T0 as well."""
+        refs = [r for p in self.references_for(start) if (r := self._reference(p)) is not None]
         if not refs:
             return None, "no reference frame faces this pose"
-        T = align(pyramid, K, T0, refs, self.options.iterations)
+        T = align(pyramid, K, start, refs, self.options.iterations)
         if T is None:
             return None, "too few reference points in view"
         if not np.isfinite(T).all():
             return None, "did not converge"
-        if not self._within_reach(T, T0):
+        if not self._within_reach(T, start):
             return T, "moved too far"
-        before, after = (correlation(pyramid[0], K, P, refs) for P in (T0, T))
+        before, after = (correlation(pyramid[0], K, P, refs) for P in (start, T))
         if after < MIN_CORRELATION or after <= before:
             return T, "images do not agree there"
         return T, ""
