@@ -342,3 +342,27 @@ def test_precision_auto_follows_the_hardware(monkeypatch: pytest.MonkeyPatch) ->
         devices.resolve_precision("fp16", cpu)
     with pytest.raises(ConfigError, match="--precision must be one of auto, fp32, bf16"):
         TrainConfig(scene_path=Path("s.h5"), out_dir=Path("r"), precision="fp16")
+
+
+def test_the_fused_adam_takes_adams_steps() -> None:
+    """``devices.adam`` (fused on the CPU) moves the weights as the per-parameter loop
+    does, to float32 rounding, over steps that differ in gradient."""
+    from reloc_cli import devices
+
+    cpu = torch.device("cpu")
+    gen = torch.Generator().manual_seed(3)
+    start = [torch.randn(8, 4, 3, 3, generator=gen), torch.randn(8, generator=gen)]
+    grads = [[torch.randn(p.shape, generator=gen) for p in start] for _ in range(5)]
+    fused = [torch.nn.Parameter(p.clone()) for p in start]
+    plain = [torch.nn.Parameter(p.clone()) for p in start]
+    opt_fused = devices.adam(fused, cpu, lr=1e-2, betas=(0.9, 0.99), eps=1e-6)
+    opt_plain = torch.optim.Adam(plain, lr=1e-2, betas=(0.9, 0.99), eps=1e-6, foreach=False)
+    assert opt_fused.defaults["fused"]
+    for step in grads:
+        for params, opt in ((fused, opt_fused), (plain, opt_plain)):
+            for p, g in zip(params, step):
+                p.grad = g.clone()
+            opt.step()
+    for a, b, s in zip(fused, plain, start):
+        assert not torch.equal(a, s)
+        torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 
 import torch
 
+from reloc_cli.devices import adam
 from reloc_cli.errors import ConfigError
 from reloc_cli.losses.combined import LossOptions, Stage, compute_loss
 from reloc_cli.losses.spec import LossSpec
@@ -159,7 +160,7 @@ def train_head(
     flags = [p.requires_grad for p in frozen]
     for p in frozen:
         p.requires_grad_(False)
-    optimizer = torch.optim.Adam(head, lr=options.lr)
+    optimizer = adam(head, head[0].device, lr=options.lr)
     was_training = net.training
     net.eval()  # a BatchNorm layer keeps its running statistics
     order = torch.empty(0, dtype=torch.int64)

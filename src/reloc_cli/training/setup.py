@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from reloc_cli.devices import resolve_memory_format, resolve_precision
+from reloc_cli.devices import adam, resolve_memory_format, resolve_precision
 from reloc_cli.errors import CheckpointError, ConfigError
 from reloc_cli.losses.combined import LossOptions, LossPlan
 from reloc_cli.model.networks import CoordinateNet, build_network
@@ -178,8 +178,8 @@ def setup_run(
         frames = [scene.frames[int(f)] for f in held_out]
         validator = Validator(frames, sampler.height, device, seed=config.run.seed)
     optim = config.optim
-    optimizer = torch.optim.Adam(
-        net.parameters(), lr=optim.lr, betas=optim.adam_betas, eps=optim.adam_eps
+    optimizer = adam(
+        net.parameters(), device, lr=optim.lr, betas=optim.adam_betas, eps=optim.adam_eps
     )
     meta = ckpt.RunMetadata(
         arch=config.model.arch,
