@@ -360,9 +360,9 @@ def test_the_fused_adam_takes_adams_steps() -> None:
     assert opt_fused.defaults["fused"]
     for step in grads:
         for params, opt in ((fused, opt_fused), (plain, opt_plain)):
-            for p, g in zip(params, step):
+            for p, g in zip(params, step, strict=True):
                 p.grad = g.clone()
             opt.step()
-    for a, b, s in zip(fused, plain, start):
+    for a, b, s in zip(fused, plain, start, strict=True):
         assert not torch.equal(a, s)
         torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-6)

@@ -99,3 +99,16 @@ def test_ctrl_c_saves_and_exits_130(
     assert result.exit_code == 130, result.output
     assert "--resume" in result.stderr and "Traceback" not in result.output
     assert torch.load(tmp_path / "run" / "checkpoint.pt", weights_only=True)["iteration"] == 2
+
+
+def test_a_run_cut_short_by_the_cap_says_what_it_costs() -> None:
+    from reloc_cli.cli.train import _iterations_text
+
+    assert _iterations_text(16000, 16000, None, 14.0) == "16,000 / 16,000"
+    assert _iterations_text(12000, 16000, None, 14.0) == (
+        "12,000 / 16,000 (the 14-minute cap came first)"
+    )
+    short = _iterations_text(7000, 16000, None, 14.0)
+    assert short.startswith("7,000 / 16,000 (the 14-minute cap came first; ")
+    assert "--cap-minutes" in short
+    assert _iterations_text(7000, 16000, 10.0, None) == "7,000 in a 10-minute budget"

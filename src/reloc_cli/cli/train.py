@@ -48,12 +48,24 @@ def _steps(n: int) -> str:
     return f"{n // 1000}K" if n % 1000 == 0 else str(n)
 
 
+SHORT_RUN_SHARE = 0.5
+"""A capped run that reached less than this share of its steps says so in its summary."""
+
+
 def _iterations_text(done: int, iterations: int, minutes: float | None, cap: float | None) -> str:
     """The summary's iterations row: of the steps asked for, or of the time budget."""
     if minutes is not None:
         return f"{done:,} in a {minutes:g}-minute budget"
     if cap is not None and done < iterations:
-        return f"{done:,} / {iterations:,} (the {cap:g}-minute cap came first)"
+        text = f"{done:,} / {iterations:,} (the {cap:g}-minute cap came first"
+        if done < iterations * SHORT_RUN_SHARE:
+            # docs/results.md, "The defaults at a float32 host's speed": the demo
+            # localized 94.2% at half the fast recipe's steps, 12.5% at a quarter
+            text += (
+                "; at under half its steps the demo localized far worse, docs/results.md: "
+                "a larger --cap-minutes runs more"
+            )
+        return text + ")"
     return f"{done:,} / {iterations:,}"
 
 
