@@ -349,13 +349,12 @@ def test_the_fused_adam_takes_adams_steps() -> None:
     does, to float32 rounding, over steps that differ in gradient."""
     from reloc_cli import devices
 
-    cpu = torch.device("cpu")
     gen = torch.Generator().manual_seed(3)
     start = [torch.randn(8, 4, 3, 3, generator=gen), torch.randn(8, generator=gen)]
     grads = [[torch.randn(p.shape, generator=gen) for p in start] for _ in range(5)]
     fused = [torch.nn.Parameter(p.clone()) for p in start]
     plain = [torch.nn.Parameter(p.clone()) for p in start]
-    opt_fused = devices.adam(fused, cpu, lr=1e-2, betas=(0.9, 0.99), eps=1e-6)
+    opt_fused = devices.adam(fused, lr=1e-2, betas=(0.9, 0.99), eps=1e-6)
     opt_plain = torch.optim.Adam(plain, lr=1e-2, betas=(0.9, 0.99), eps=1e-6, foreach=False)
     assert opt_fused.defaults["fused"]
     for step in grads:

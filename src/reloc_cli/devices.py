@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Iterable
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from reloc_cli.errors import ConfigError
 
@@ -73,18 +73,14 @@ def resolve_memory_format(name: str, device: torch.device) -> torch.memory_forma
     )
 
 
-def adam(
-    params: Iterable[torch.nn.Parameter],
-    device: torch.device,
-    lr: float,
-    betas: tuple[float, float] = (0.9, 0.999),
-    eps: float = 1e-8,
-) -> torch.optim.Adam:
-    """Adam with its fused kernel on the CPU and on CUDA (one kernel over all the
-    parameters instead of a loop of small ops per parameter: 0.4 against 1.6 ms a step
-    for ``quarter`` on a 2-core CPU, ``benchmarks/bench_train.py``'s optimizer column).
-    The update is Adam's either way; the fused one rounds differently in the last bits."""
+def adam(params: Iterable[torch.nn.Parameter], **options: Any) -> torch.optim.Adam:
+    """``torch.optim.Adam(params, **options)`` with its fused kernel where the parameters
+    live on the CPU or CUDA: one kernel over all of them instead of a loop of small ops
+    per parameter (the optimiser step of ``quarter`` 0.40 against 1.58 ms on a 2-core
+    CPU; docs/results.md, "The defaults at a float32 host's speed"). The update is
+    Adam's either way; the fused one rounds differently in the last bits."""
     import torch
 
-    fused = device.type in ("cpu", "cuda")
-    return torch.optim.Adam(params, lr=lr, betas=betas, eps=eps, fused=fused)
+    params = list(params)
+    fused = bool(params) and params[0].device.type in ("cpu", "cuda")
+    return torch.optim.Adam(params, fused=fused, **options)

@@ -62,8 +62,8 @@ def _iterations_text(done: int, iterations: int, minutes: float | None, cap: flo
             # docs/results.md, "The defaults at a float32 host's speed": the demo
             # localized 94.2% at half the fast recipe's steps, 12.5% at a quarter
             text += (
-                "; at under half its steps the demo localized far worse, docs/results.md: "
-                "a larger --cap-minutes runs more"
+                "; with under half its steps the demo localized far worse "
+                "(docs/results.md): a larger --cap-minutes runs more"
             )
         return text + ")"
     return f"{done:,} / {iterations:,}"

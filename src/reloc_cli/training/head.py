@@ -160,7 +160,7 @@ def train_head(
     flags = [p.requires_grad for p in frozen]
     for p in frozen:
         p.requires_grad_(False)
-    optimizer = adam(head, head[0].device, lr=options.lr)
+    optimizer = adam(head, lr=options.lr)
     was_training = net.training
     net.eval()  # a BatchNorm layer keeps its running statistics
     order = torch.empty(0, dtype=torch.int64)

@@ -178,9 +178,7 @@ def setup_run(
         frames = [scene.frames[int(f)] for f in held_out]
         validator = Validator(frames, sampler.height, device, seed=config.run.seed)
     optim = config.optim
-    optimizer = adam(
-        net.parameters(), device, lr=optim.lr, betas=optim.adam_betas, eps=optim.adam_eps
-    )
+    optimizer = adam(net.parameters(), lr=optim.lr, betas=optim.adam_betas, eps=optim.adam_eps)
     meta = ckpt.RunMetadata(
         arch=config.model.arch,
         image_height=sampler.height,
