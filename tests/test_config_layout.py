@@ -12,6 +12,7 @@ import torch
 
 from reloc_cli.errors import ConfigError
 from reloc_cli.localization.localize import LocalizeConfig, localize
+from reloc_cli.training.checkpoint import stored_config
 from reloc_cli.training.config import OPTION_GROUPS, TrainConfig, build_config, flat_options
 from reloc_cli.training.loop import train
 from test_training_scene import BoxScene, build_box_scene
@@ -80,7 +81,8 @@ def test_an_old_run_folder_resumes_and_localizes(box: BoxScene, tmp_path: Path) 
     assert first.iteration == 8
     _write_flat(run, flat)
     # --resume --iterations 12 on the old folder: its options, read from the flat layout
-    resumed = train(build_config(box.path, run, resume=True, iterations=12))
+    stored = stored_config(run)
+    resumed = train(build_config(box.path, run, stored=stored, resume=True, iterations=12))
     assert resumed.iteration == 12 and resumed.config.sampler.crop_size == (32, 24)
     assert json.loads((run / "config.json").read_text())["config"]["model"]["arch"] == "tiny"
     # localize an old run folder: the side file names its training and its loss terms

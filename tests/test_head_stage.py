@@ -8,8 +8,9 @@ import pytest
 import torch
 
 from reloc_cli.errors import ConfigError
-from reloc_cli.losses.combined import LossOptions, compute_loss
-from reloc_cli.losses.spec import parse_loss_spec
+from reloc_cli.losses.combined import compute_loss
+from reloc_cli.losses.options import LossOptions
+from reloc_cli.losses.terms import parse_loss_spec
 from reloc_cli.model.networks import build_network
 from reloc_cli.training.head import HeadOptions, build_buffer, train_head
 from reloc_cli.training.sampler import FrameSampler, SamplerOptions

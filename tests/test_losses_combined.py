@@ -7,23 +7,17 @@ import torch
 
 from reloc_cli.errors import ConfigError
 from reloc_cli.grid import cell_centres_pixels
-from reloc_cli.losses import (
-    LOSS_SPECS,
-    LossOptions,
-    LossSpec,
-    MultiViewTargets,
-    PhotometricTargets,
-    TrainBatch,
-    compute_loss,
-    parse_loss_spec,
-)
+from reloc_cli.losses.batch import MultiViewTargets, PhotometricTargets, TrainBatch
+from reloc_cli.losses.combined import compute_loss
+from reloc_cli.losses.options import LossOptions
 from reloc_cli.losses.reprojection import (
     constant_depth_targets,
     pixel_rays,
     project_pixels,
     transform_points,
 )
-from reloc_cli.model import build_network
+from reloc_cli.losses.terms import LOSS_SPECS, LossSpec, parse_loss_spec
+from reloc_cli.model.networks import build_network
 
 h, w = 4, 6
 K = torch.tensor([[40.0, 0.0, 23.0], [0.0, 42.0, 16.5], [0.0, 0.0, 1.0]])
@@ -90,8 +84,8 @@ def test_every_valid_spec_parses_and_round_trips(text):
 
 
 def test_spec_terms_may_come_in_any_order():
-    assert parse_loss_spec("photo+ang+multi") == LossSpec("ang", multi=True, photo=True)
-    assert parse_loss_spec("init+rep") == LossSpec("rep", init=True)
+    assert parse_loss_spec("photo+ang+multi") == LossSpec(frozenset({"ang", "multi", "photo"}))
+    assert parse_loss_spec("init+rep") == LossSpec(frozenset({"rep", "init"}))
 
 
 @pytest.mark.parametrize(
@@ -203,9 +197,9 @@ def test_missing_targets_and_bad_shapes_are_programming_errors():
 
 
 def test_loss_options_are_checked():
-    with pytest.raises(ConfigError, match="init_depth"):
+    with pytest.raises(ConfigError, match="--init-depth"):
         LossOptions(init_depth=0.0)
-    with pytest.raises(ConfigError, match="lambda_multi"):
+    with pytest.raises(ConfigError, match="--lambda-multi"):
         LossOptions(lambda_multi=-1.0)
     with pytest.raises(ConfigError, match="photo_alpha"):
         LossOptions(photo_alpha=1.5)

@@ -18,9 +18,10 @@ import torch
 from reloc_cli.data.frame import Frame
 from reloc_cli.grid import one_per_cell
 from reloc_cli.losses.batch import MultiViewTargets, TrainBatch
-from reloc_cli.losses.combined import LossOptions, compute_loss
+from reloc_cli.losses.combined import compute_loss
 from reloc_cli.losses.multiview import multiview_terms
-from reloc_cli.losses.spec import parse_loss_spec
+from reloc_cli.losses.options import LossOptions
+from reloc_cli.losses.terms import parse_loss_spec
 from reloc_cli.scene.data import CovisibilityTable, SceneData
 from reloc_cli.training.sampler import FrameSampler, SamplerOptions
 

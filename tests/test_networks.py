@@ -6,7 +6,8 @@ import pytest
 import torch
 
 from reloc_cli.errors import ConfigError
-from reloc_cli.model import ARCHS, build_network, count_parameters
+from reloc_cli.model.archs import ARCHS
+from reloc_cli.model.networks import build_network, count_parameters
 
 
 def image(h: int = 32, w: int = 48, seed: int = 0) -> torch.Tensor:

@@ -15,7 +15,7 @@ import pytest
 import torch
 
 from reloc_cli.errors import CheckpointError, ConfigError, TrainingDiverged
-from reloc_cli.losses.spec import LOSS_SPECS
+from reloc_cli.losses.terms import LOSS_SPECS
 from reloc_cli.training import loop
 from reloc_cli.training.checkpoint import load_inference_model, read_checkpoint
 from reloc_cli.training.config import TrainConfig
@@ -248,7 +248,7 @@ def test_config_round_trips_through_json(tmp_path: Path) -> None:
         dataclasses.replace(config, crop_size=(100, 120))
     with pytest.raises(ConfigError, match="valid specs"):
         dataclasses.replace(config, loss="ang+nope")
-    with pytest.raises(ConfigError, match="architecture"):
+    with pytest.raises(ConfigError, match="--arch must be one of"):
         dataclasses.replace(config, arch="resnet")
 
 

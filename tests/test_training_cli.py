@@ -10,7 +10,7 @@ import torch
 from typer.testing import CliRunner
 
 from reloc_cli.cli.app import app
-from reloc_cli.losses.spec import LOSS_SPECS
+from reloc_cli.losses.terms import LOSS_SPECS
 from reloc_cli.training import loop
 from reloc_cli.training.checkpoint import read_checkpoint
 from test_training_scene import BoxScene, build_box_scene
@@ -102,13 +102,13 @@ def test_ctrl_c_saves_and_exits_130(
 
 
 def test_a_run_cut_short_by_the_cap_says_what_it_costs() -> None:
-    from reloc_cli.cli.train import _iterations_text
+    from reloc_cli.cli.train_summary import iterations_text
 
-    assert _iterations_text(16000, 16000, None, 14.0) == "16,000 / 16,000"
-    assert _iterations_text(12000, 16000, None, 14.0) == (
+    assert iterations_text(16000, 16000, None, 14.0) == "16,000 / 16,000"
+    assert iterations_text(12000, 16000, None, 14.0) == (
         "12,000 / 16,000 (the 14-minute cap came first)"
     )
-    short = _iterations_text(7000, 16000, None, 14.0)
+    short = iterations_text(7000, 16000, None, 14.0)
     assert short.startswith("7,000 / 16,000 (the 14-minute cap came first; ")
     assert "--cap-minutes" in short
-    assert _iterations_text(7000, 16000, 10.0, None) == "7,000 in a 10-minute budget"
+    assert iterations_text(7000, 16000, 10.0, None) == "7,000 in a 10-minute budget"

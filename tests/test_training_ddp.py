@@ -308,7 +308,7 @@ def test_a_one_process_group_trains_as_one_process(
     import torch.distributed as dist
     from rich.console import Console
 
-    from reloc_cli.cli.train import summary_table
+    from reloc_cli.cli.train_summary import summary_table
 
     box = build_box_scene(tmp_path / "box", width=64, height=48, train_per_sequence=4)
     short = {"loss": "ang+multi", "crop_size": (32, 24), "iterations": 6, "log_every": 3,

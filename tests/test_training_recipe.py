@@ -9,6 +9,7 @@ from typing import Any
 
 import pytest
 
+from reloc_cli.training.checkpoint import stored_config
 from reloc_cli.training.config import OPTION_GROUPS, TrainConfig, build_config, recipe_overrides
 from reloc_cli.training.loop import train
 from reloc_cli.training.metrics_log import read_metrics
@@ -128,10 +129,11 @@ def test_fast_warm_start_follows_a_longer_run() -> None:
     assert build_config(Path("s.h5"), Path("run"), iterations=24000).losses.warm_iterations == 0
 
 
-def test_resuming_a_longer_fast_run_keeps_its_warm_start(monkeypatch) -> None:
+def test_resuming_a_longer_fast_run_keeps_its_warm_start() -> None:
     stored = build_config(Path("s.h5"), Path("run"), recipe="fast", iterations=24000)
-    monkeypatch.setattr("reloc_cli.training.checkpoint.stored_config", lambda _path: stored)
-    resumed = build_config(Path("s.h5"), Path("run"), recipe="fast", resume=True, iterations=24000)
+    resumed = build_config(
+        Path("s.h5"), Path("run"), recipe="fast", stored=stored, resume=True, iterations=24000
+    )
     assert resumed.losses.warm_iterations == 24000 and resumed.run.resume
     assert dataclasses.replace(resumed, resume=False) == stored
 
@@ -179,12 +181,14 @@ def test_the_input_height_follows_the_scenes_keypoints_per_cell(tmp_path: Path) 
     assert not sampler["height_from_scene"]  # consumed: a resume keeps 24
     assert stored["result"]["input_height"] == halve.describe()
     named = build_config(  # the recipe named again: the same height, a whole-run warm start
-        sparse.path, tmp_path / "run", recipe="fast", resume=True, iterations=5,
+        sparse.path, tmp_path / "run", recipe="fast", stored=stored_config(tmp_path / "run"),
+        resume=True, iterations=5,
         loss="ang+multi", arch="tiny", image_height=48, height_from_scene=True,
         crop_size=(40, 32), warmup_iterations=1, log_every=1, threads=1,
     )  # fmt: skip
     assert named.losses.warm_iterations == 5
     resumed = train(named)
     assert resumed.image_size == (32, 24) and resumed.iteration == 5
-    again = build_config(sparse.path, tmp_path / "run", resume=True, iterations=6)
+    stored = stored_config(tmp_path / "run")
+    again = build_config(sparse.path, tmp_path / "run", stored=stored, resume=True, iterations=6)
     assert train(again).iteration == 6

@@ -14,8 +14,10 @@ from reloc_cli.grid import cell_centres_pixels
 from reloc_cli.losses.batch import MultiViewTargets
 from reloc_cli.losses.multiview import multiview_terms
 from reloc_cli.losses.reprojection import pixel_rays, with_proxy_depth
-from reloc_cli.training.config import TrainConfig, build_config, parse_milestones
+from reloc_cli.training.checkpoint import stored_config
+from reloc_cli.training.config import TrainConfig, build_config
 from reloc_cli.training.diagnostics import prediction_diagnostics, scene_scale
+from reloc_cli.training.options import OptimOptions
 from reloc_cli.training.schedule import learning_rate
 from reloc_cli.training.validation import trajectory_order, validation_frames
 from test_training_scene import BoxScene, build_box_scene
@@ -75,11 +77,12 @@ def test_time_budget_runs_the_schedule_over_progress() -> None:
 
 
 def test_lr_milestones_as_fractions_or_iterations() -> None:
-    assert parse_milestones("0.6,0.3", 1000) == (0.3, 0.6)
-    assert parse_milestones("180000,360000", 600000) == (0.3, 0.6)
+    assert OptimOptions(iterations=1000, lr_milestones="0.6,0.3").lr_milestones == (0.3, 0.6)
+    many = OptimOptions(iterations=600000, lr_milestones="180000,360000")
+    assert many.lr_milestones == (0.3, 0.6)
     for bad in ("", "a,b", "0.5,300", "600000"):
         with pytest.raises(ConfigError):
-            parse_milestones(bad, 600000)
+            OptimOptions(iterations=600000, lr_milestones=bad)
 
 
 def test_paper_cambridge_recipe_is_the_papers_schedule() -> None:
@@ -135,7 +138,7 @@ def test_a_tight_proxy_bound_pulls_drift_that_the_default_leaves() -> None:
 
 
 def test_a_proxy_bound_of_one_or_less_is_refused() -> None:
-    with pytest.raises(ConfigError, match=r"--proxy-bound must exceed 1, got 1\.0"):
+    with pytest.raises(ConfigError, match=r"--proxy-bound must be above 1, got 1\.0"):
         TrainConfig(scene_path=Path("s.h5"), out_dir=Path("r"), proxy_bound=1.0)
     c = TrainConfig(scene_path=Path("s.h5"), out_dir=Path("r"), proxy_bound=3.0)
     assert c.losses.proxy_bound == 3.0
@@ -212,7 +215,7 @@ def test_training_with_validation_keeps_the_best_and_records_the_result(
     # the summary says how many of the training frames were validation frames
     from rich.console import Console
 
-    from reloc_cli.cli.train import summary_table
+    from reloc_cli.cli.train_summary import summary_table
 
     assert result.validation_frames == 4  # still counted after they were folded in
     console = Console(width=200, record=True)
@@ -352,8 +355,9 @@ def test_resume_with_a_new_length_drops_the_cap(box: BoxScene, tmp_path: Path) -
         cap_minutes=5.0, device="cpu", threads=1,
     )  # fmt: skip
     train(first)
-    assert build_config(box.path, out, resume=True).optim.cap_minutes == 5.0
-    longer = build_config(box.path, out, resume=True, iterations=8)
+    stored = stored_config(out)
+    assert build_config(box.path, out, stored=stored, resume=True).optim.cap_minutes == 5.0
+    longer = build_config(box.path, out, stored=stored, resume=True, iterations=8)
     assert (longer.optim.iterations, longer.optim.cap_minutes) == (8, None)
-    kept = build_config(box.path, out, resume=True, iterations=8, cap_minutes=2.0)
+    kept = build_config(box.path, out, stored=stored, resume=True, iterations=8, cap_minutes=2.0)
     assert kept.optim.cap_minutes == 2.0

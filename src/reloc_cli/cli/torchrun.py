@@ -113,6 +113,42 @@ def torchrun_env(nproc: int, threads: int | None) -> dict[str, str]:
     return env
 
 
+def launch_train(
+    ctx: Any, nproc: int, device: str, threads: int | None, scene: Path, out: Path
+) -> None:
+    """`reloc train --nproc N`: this command under torchrun with N processes; exit as they did."""
+    import typer
+
+    from reloc_cli.devices import resolve_device
+    from reloc_cli.errors import ConfigError, RelocError
+    from reloc_cli.training.checkpoint import read_checkpoint
+    from reloc_cli.training.run_folder import RunFolder
+
+    if resolve_device(device).type == "cuda":
+        import torch
+
+        if nproc > torch.cuda.device_count():
+            raise ConfigError(
+                f"--nproc {nproc} on CUDA needs {nproc} GPUs; torch sees {torch.cuda.device_count()}"
+            )
+    command = torchrun_command(nproc, ["train", *given_args(ctx, skip=("nproc",))])
+    launch = run_torchrun(command, torchrun_env(nproc, threads))
+    if launch.code == 0:
+        return
+    if launch.interrupted:  # rank 0 has said where the checkpoint is
+        raise typer.Exit(code=130)
+    checkpoint = RunFolder(out).checkpoint
+    try:
+        kept = f"the last checkpoint (iteration {int(read_checkpoint(checkpoint)['iteration'])}) in {checkpoint} is kept"
+    except RelocError:
+        kept = "no checkpoint was written"
+    what = launch.failure or f"torchrun exit code {launch.code}"
+    raise RelocError(
+        f"data-parallel training failed: {what}; {kept}; continue with: "
+        f"reloc train {scene} --out {out} --resume --nproc {nproc}"
+    )
+
+
 def agent_main(argv: list[str]) -> int:
     """torchrun's main with ``argv``; on a failed rank, one line in $RELOC_TORCHRUN_REPORT
     (which rank failed first: its exit code or signal) instead of torchrun's log lines

@@ -1,17 +1,1 @@
-"""Scene coordinate networks (output stride 8); see ``networks``."""
-
-from reloc_cli.model.networks import (
-    ARCHS,
-    ArchInfo,
-    CoordinateNet,
-    build_network,
-    count_parameters,
-)
-
-__all__ = [
-    "ARCHS",
-    "ArchInfo",
-    "CoordinateNet",
-    "build_network",
-    "count_parameters",
-]
+"""Scene coordinate networks (output stride 8): ``archs`` names them, ``networks`` builds them."""

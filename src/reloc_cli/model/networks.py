@@ -23,8 +23,7 @@ of 8, to world scene coordinates in metres, (B, 3, H/8, W/8): output cell
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F
@@ -32,6 +31,7 @@ from torch import Tensor, nn
 
 from reloc_cli.errors import ConfigError
 from reloc_cli.grid import grid_shape
+from reloc_cli.model.archs import ARCHS, ArchInfo
 
 INPUT_MEAN = 0.5
 INPUT_STD = 0.25
@@ -137,57 +137,11 @@ class ResidualBody(nn.Module):
         return self.decode(self.encode(x))
 
 
-@dataclass(frozen=True)
-class ArchInfo:
-    """One selectable architecture; ``parameters`` is checked by tests/test_networks.py."""
-
-    name: str
-    parameters: int
-    description: str
-    make_body: Callable[[], nn.Module]
-
-
-ARCHS: dict[str, ArchInfo] = {
-    info.name: info
-    for info in (
-        ArchInfo(
-            "dsacpp",
-            25_903_107,
-            "DSAC++ FCN as published (LessMore): 25.9M parameters, 640x480 -> 80x60",
-            LessMoreBody,
-        ),
-        ArchInfo(
-            "dsacstar",
-            6_883_395,
-            "DSAC*-sized residual FCN, RGB input: 6.9M parameters",
-            lambda: ResidualBody(1.0),
-        ),
-        ArchInfo(
-            "half",
-            1_722_915,
-            "DSAC*-sized FCN at half width: 1.7M parameters (a CPU default)",
-            lambda: ResidualBody(0.5),
-        ),
-        ArchInfo(
-            "half-bn",
-            1_728_771,
-            "half with BatchNorm after every conv (not in DSAC*): 1.7M parameters",
-            lambda: ResidualBody(0.5, norm=True),
-        ),
-        ArchInfo(
-            "quarter",
-            431_763,
-            "DSAC*-sized FCN at quarter width: 432K parameters",
-            lambda: ResidualBody(0.25),
-        ),
-        ArchInfo(
-            "tiny",
-            108_459,
-            "DSAC*-shaped FCN at 1/8 width: 108K parameters (tests, smoke runs)",
-            lambda: ResidualBody(0.125),
-        ),
-    )
-}
+def make_body(info: ArchInfo) -> nn.Module:
+    """The body of an architecture of ``ARCHS`` (parameters on the meta device until built)."""
+    if info.body == "lessmore":
+        return LessMoreBody()
+    return ResidualBody(info.width, norm=info.norm)
 
 
 class CoordinateNet(nn.Module):
@@ -275,7 +229,7 @@ def build_network(
     if offset.numel() != 3 or not torch.isfinite(offset).all():
         raise ConfigError(f"output offset must be 3 finite numbers, got {offset.tolist()}")
     # Built on the meta device so that nn.Conv2d's own init never draws from the global RNG.
-    body = ARCHS[arch].make_body().to_empty(device="cpu")
+    body = make_body(ARCHS[arch]).to_empty(device="cpu")
     _initialise(body, generator)
     return CoordinateNet(arch, body, offset.to(torch.float32), output_scale)
 

@@ -24,7 +24,7 @@ import torch
 from reloc_cli.atomic import remove_stale_temporaries, write_text_atomic
 from reloc_cli.errors import ConfigError, OutputError
 from reloc_cli.filekind import describe
-from reloc_cli.losses.spec import LossSpec
+from reloc_cli.losses.terms import LossSpec
 from reloc_cli.outputs import check_output_folder
 from reloc_cli.scene.data import SceneData
 from reloc_cli.training.config import TrainConfig
@@ -109,7 +109,7 @@ def check_new_run_files(run_dir: Path) -> None:
 
 def check_covisibility(config: TrainConfig, spec: LossSpec, scene: SceneData) -> None:
     """A +multi loss needs keypoints with co-visibility in the training frames."""
-    if not spec.multi:
+    if not spec.reads("multiview"):
         return
     train = scene.split_indices("train")
     per_frame = np.diff(np.asarray(scene.covis.kp_offsets_F1))
@@ -129,10 +129,10 @@ def activation_bytes(arch: str, batch_B3HW: tuple[int, int, int, int]) -> int:
     Training keeps about these for the backward pass and as much again for their
     gradients; no memory is allocated and no arithmetic done here.
     """
-    from reloc_cli.model.networks import ARCHS
+    from reloc_cli.model.networks import ARCHS, make_body
 
     with torch.device("meta"):
-        body = ARCHS[arch].make_body()
+        body = make_body(ARCHS[arch])
     total = 0
 
     def count(module: torch.nn.Module, inputs: object, output: object) -> None:
@@ -169,7 +169,7 @@ def training_memory_bytes(config: TrainConfig, spec: LossSpec, scene: SceneData)
     sampler, arch = config.sampler, config.model.arch
     width, height = input_size(first.width, first.height, sampler.image_height)
     images = len(train) * 3 * height * width  # uint8
-    if spec.photo:
+    if spec.reads("photometric"):
         images += len(train) * 3 * (height // 8) * (width // 8) * 4
     sample_w, sample_h = sampler.crop_size if sampler.crop_size is not None else (width, height)
     batch = sampler.batch_size * sampler.crops_per_frame

@@ -37,8 +37,9 @@ import torch
 
 from reloc_cli.devices import adam
 from reloc_cli.errors import ConfigError
-from reloc_cli.losses.combined import LossOptions, Stage, compute_loss
-from reloc_cli.losses.spec import LossSpec
+from reloc_cli.losses.combined import compute_loss
+from reloc_cli.losses.options import LossOptions
+from reloc_cli.losses.terms import LossSpec, Stage
 from reloc_cli.model.networks import CoordinateNet
 from reloc_cli.training.sampler import FrameSampler
 

@@ -190,7 +190,7 @@ class RunFolder:
         """``config.json``, atomically: the layout version, the config and metadata, and
         (after training) what the run reached: ``result`` holds the iterations done,
         training seconds and the loss terms that were active with their weights and
-        steps (``losses.spec.active_terms``). ``distributed`` (data-parallel runs only):
+        steps (``losses.terms.LossPlan``). ``distributed`` (data-parallel runs only):
         world_size, backend, batch_size_per_rank, global_batch_size."""
         content: dict[str, Any] = {
             "layout": LAYOUT_VERSION,

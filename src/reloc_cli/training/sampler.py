@@ -45,7 +45,7 @@ the epoch order so a resumed run draws the same samples.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import cv2
 import numpy as np
@@ -59,54 +59,9 @@ from reloc_cli.grid import OUTPUT_STRIDE, input_size, pixels_inside
 from reloc_cli.losses.batch import MultiViewTargets, PhotometricTargets, TrainBatch
 from reloc_cli.scene.data import SceneData
 from reloc_cli.training.augment import ZoomedView, zoom_and_roll
+from reloc_cli.training.options import SamplerOptions
 
 _ASPECT_TOLERANCE = 0.01
-
-
-_FROM_LOSS_SPEC = {"from_loss_spec": True}  # set by TrainConfig from --loss, not an option
-
-
-@dataclass(frozen=True)
-class SamplerOptions:
-    """What the sampler builds (the module docstring says how); TrainConfig's ``sampler``."""
-
-    image_height: int = 480
-    """Training input height; width follows the aspect, rounded to a multiple of 8."""
-    height_from_scene: bool = False
-    """Halve ``image_height`` for a scene with few corresponded keypoints per output
-    cell (``training.scene_defaults``; the ``fast`` recipe; an explicit --image-height
-    turns it off). Resolved when the run starts: the run's stored config holds the
-    chosen height with this flag off, and config.json's result says why."""
-    batch_size: int = 1
-    """Frames per step."""
-    crop_size: tuple[int, int] | None = None
-    """(width, height) of random crops, multiples of 8, or None for the whole (shifted)
-    image."""
-    crops_per_frame: int = 1
-    """Crops taken from each frame per step (needs ``crop_size``); a step sees
-    ``batch_size * crops_per_frame`` samples."""
-    max_shift: int = 8
-    """Largest random shift in pixels, horizontally and vertically."""
-    augment_scale: float = 1.0
-    """Scale augmentation (not in the paper; 1: off): each sample is zoomed by a factor
-    drawn log-uniformly from [1 / a, a], its focal length with it."""
-    augment_rotation: float = 0.0
-    """Rotation augmentation in degrees (not in the paper; 0: off): each sample is the
-    view of its camera rotated about the optical axis by an angle drawn uniformly from
-    [-r, r], its pose rotated with it."""
-    coarse_height: int | None = None
-    """Progressive resizing (not in the paper; None: off): for the first ``coarse_until``
-    of the schedule, train on whole images at this height (no crops), then at
-    ``image_height`` with the crops (``StagedSampler``)."""
-    coarse_until: float = 0.5
-    photo_stride: int = OUTPUT_STRIDE
-    """Pixels of the training input per pixel of the photometric images (a +photo loss):
-    8, the output grid itself (the paper's prediction resolution), or 4, 2, 1, finer
-    images against the prediction grid upsampled bilinearly (``losses.photometric``)."""
-    multi: bool = field(default=False, metadata=_FROM_LOSS_SPEC)
-    """Hand on co-visibility targets (a +multi loss)."""
-    photo: bool = field(default=False, metadata=_FROM_LOSS_SPEC)
-    """Hand on photometric neighbours (a +photo loss)."""
 
 
 @dataclass

@@ -18,7 +18,8 @@ import torch
 
 from reloc_cli.devices import adam, resolve_memory_format, resolve_precision
 from reloc_cli.errors import CheckpointError, ConfigError
-from reloc_cli.losses.combined import LossOptions, LossPlan
+from reloc_cli.losses.options import LossOptions
+from reloc_cli.losses.terms import LossPlan
 from reloc_cli.model.networks import CoordinateNet, build_network
 from reloc_cli.progress import SILENT, ProgressSink, running
 from reloc_cli.scene.data import SceneData
