@@ -34,8 +34,9 @@ from reloc_cli.errors import ConfigError, DistributedError
 from reloc_cli.training.checkpoint import read_checkpoint
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.distributed import Ranks, joined
-from reloc_cli.training.loop import TrainResult, train
+from reloc_cli.training.loop import train
 from reloc_cli.training.metrics_log import read_metrics
+from reloc_cli.training.result import TrainResult
 from test_training import tiny, weights
 from test_training_scene import BoxScene, build_box_scene
 

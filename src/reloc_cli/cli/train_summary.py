@@ -13,7 +13,7 @@ from reloc_cli.errors import RelocError
 from reloc_cli.training.run_folder import RunFolder
 
 if TYPE_CHECKING:
-    from reloc_cli.training.loop import TrainResult
+    from reloc_cli.training.result import TrainResult
 
 SHORT_RUN_SHARE = 0.5
 """A capped run that reached less than this share of its steps says so in its summary."""

@@ -28,7 +28,6 @@ from __future__ import annotations
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -49,42 +48,11 @@ from reloc_cli.training.diagnostics import (
 from reloc_cli.training.distributed import Ranks, is_peer_failure
 from reloc_cli.training.metrics_log import MetricsWindow, append_metrics
 from reloc_cli.training.process import deferred_sigint, torch_threads
+from reloc_cli.training.result import TrainResult, result_summary
 from reloc_cli.training.schedule import learning_rate
 from reloc_cli.training.setup import TrainingRun, setup_run
 from reloc_cli.training.timing import PhaseClock
 from reloc_cli.training.validation import ValidationResult
-
-
-@dataclass(frozen=True)
-class TrainResult:
-    """What a call to train() did.
-
-    iteration: steps completed in total (a resumed run counts the earlier ones);
-    precision: the resolved --precision (fp32 or bf16);
-    steps_this_run: steps taken by this call; wall_s / iterations_per_s: this call's
-    training time (preloading excluded); final_metrics: means over the last log
-    window; interrupted: stopped by Ctrl-C (a checkpoint was written).
-    """
-
-    run_dir: Path
-    checkpoint: Path
-    iteration: int
-    steps_this_run: int
-    wall_s: float
-    iterations_per_s: float
-    final_metrics: dict[str, float]
-    num_parameters: int
-    precision: str
-    image_size: tuple[int, int]
-    sample_size: tuple[int, int]
-    num_train_frames: int
-    frames_left_out: int
-    interrupted: bool
-    checkpoint_iteration: int | None
-    config: TrainConfig
-    world_size: int = 1  # processes of a data-parallel run; batch_size is per process
-    input_note: str | None = None  # how the input height was chosen from the scene (fast)
-    validation_frames: int = 0  # of num_train_frames, held out for validation (--val-frames)
 
 
 class _NonFiniteLoss(Exception):
@@ -234,25 +202,9 @@ def train(
                 raise ranks.lost(exc, run.iteration, _kept(run)) from exc
             raise
     if ranks.is_main:
-        summary = _result_summary(run, result)
+        summary = result_summary(run, result)
         run.folder.write_config(config, run.meta, summary, distributed)
     return result
-
-
-def _result_summary(run: TrainingRun, result: TrainResult) -> dict:
-    """What config.json's ``result`` records: steps reached, time, terms, validation."""
-    summary = {
-        "iterations_done": result.iteration,
-        "train_seconds": round(run.train_seconds + run.elapsed_s, 3),
-        "precision": result.precision,
-        "loss_terms": run.plan.records(time_budget=run.config.optim.minutes is not None),
-        "interrupted": result.interrupted,
-    }
-    if run.best is not None:
-        summary["best_validation"] = run.best.to_metrics()
-    if result.input_note is not None:
-        summary["input_height"] = result.input_note
-    return summary
 
 
 def _finished(run: TrainingRun, position: float) -> bool:
