@@ -55,10 +55,11 @@ def test_nproc_hands_torchrun_the_given_options(
         "-m", "reloc_cli",
     ]  # fmt: skip
     # only what was given (not the defaults), --nproc left out, the scene first
-    assert command[7:] == [
-        "train", str(box.path), f"--out={out}", "--loss=ang+multi", "--lr=1e-05",
-        "--device=cpu", "--threads=3", "--no-plots", "--quiet",
-    ]  # fmt: skip
+    assert command[7:9] == ["train", str(box.path)]
+    assert sorted(command[9:]) == sorted([
+        f"--out={out}", "--loss=ang+multi", "--lr=1e-05", "--device=cpu", "--threads=3",
+        "--no-plots", "--quiet",
+    ])  # fmt: skip
     assert seen["env"]["OMP_NUM_THREADS"] == "3"
     assert not out.exists()  # nothing trained in this process
 

@@ -14,6 +14,7 @@ failed first, and how, is handed back in one line for the CLI's error instead.
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import subprocess
@@ -24,6 +25,17 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+import torch
+import typer
+from torch.distributed.elastic.multiprocessing import SignalException
+from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
+from torch.distributed.run import main
+
+from reloc_cli.devices import resolve_device
+from reloc_cli.errors import ConfigError, RelocError
+from reloc_cli.training.checkpoint import read_checkpoint
+from reloc_cli.training.run_folder import RunFolder
 
 TORCHRUN = (sys.executable, "-m", "reloc_cli.cli.torchrun")
 REPORT_ENV = "RELOC_TORCHRUN_REPORT"  # where agent_main writes its one line
@@ -117,20 +129,10 @@ def launch_train(
     ctx: Any, nproc: int, device: str, threads: int | None, scene: Path, out: Path
 ) -> None:
     """`reloc train --nproc N`: this command under torchrun with N processes; exit as they did."""
-    import typer
-
-    from reloc_cli.devices import resolve_device
-    from reloc_cli.errors import ConfigError, RelocError
-    from reloc_cli.training.checkpoint import read_checkpoint
-    from reloc_cli.training.run_folder import RunFolder
-
-    if resolve_device(device).type == "cuda":
-        import torch
-
-        if nproc > torch.cuda.device_count():
-            raise ConfigError(
-                f"--nproc {nproc} on CUDA needs {nproc} GPUs; torch sees {torch.cuda.device_count()}"
-            )
+    if resolve_device(device).type == "cuda" and nproc > torch.cuda.device_count():
+        raise ConfigError(
+            f"--nproc {nproc} on CUDA needs {nproc} GPUs; torch sees {torch.cuda.device_count()}"
+        )
     command = torchrun_command(nproc, ["train", *given_args(ctx, skip=("nproc",))])
     launch = run_torchrun(command, torchrun_env(nproc, threads))
     if launch.code == 0:
@@ -154,16 +156,10 @@ def agent_main(argv: list[str]) -> int:
     (which rank failed first: its exit code or signal) instead of torchrun's log lines
     and traceback. Exit codes: 0, 1 (a rank failed, or torchrun could not start them),
     128 + the signal that stopped torchrun."""
-    import logging
-
     report = os.environ.pop(REPORT_ENV, None)  # not handed on to the ranks
     quiet = logging.getLogger("torch.distributed.elastic")
     quiet.addHandler(logging.NullHandler())
     quiet.propagate = False
-
-    from torch.distributed.elastic.multiprocessing import SignalException
-    from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
-    from torch.distributed.run import main
 
     try:
         main(argv)
