@@ -30,7 +30,7 @@ import torch
 import typer
 from torch.distributed.elastic.multiprocessing import SignalException
 from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
-from torch.distributed.run import main
+from torch.distributed import run as torch_run
 
 from reloc_cli.devices import resolve_device
 from reloc_cli.errors import ConfigError, RelocError
@@ -162,7 +162,7 @@ def agent_main(argv: list[str]) -> int:
     quiet.propagate = False
 
     try:
-        main(argv)
+        torch_run.main(argv)
     except ChildFailedError as exc:
         rank, failure = exc.get_first_failure()
         how = (
