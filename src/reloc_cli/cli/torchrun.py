@@ -28,9 +28,9 @@ from typing import Any
 
 import torch
 import typer
+from torch.distributed import run as torch_run
 from torch.distributed.elastic.multiprocessing import SignalException
 from torch.distributed.elastic.multiprocessing.errors import ChildFailedError
-from torch.distributed import run as torch_run
 
 from reloc_cli.devices import resolve_device
 from reloc_cli.errors import ConfigError, RelocError
