@@ -1,4 +1,4 @@
-"""Measure the synthetic renderer: scene build time, render and end-to-end frames/s.
+"""The synthetic renderer's speed: scene build time, render and end-to-end frames/s.
 
 Usage: .venv/bin/python benchmarks/bench_synth.py [--frames 20] [--sizes 640x480,320x240]
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # For a session lent a GPU: the CUDA tests (tests/test_cuda.py), then the training
 # speed of each network on it in float32 and bfloat16. Needs the project's
-# dependencies importable there (the device README says how to carry wheels).
+# dependencies importable there.
 #
 #   bash benchmarks/gpu_check.sh   # not yet run: no GPU has been lent to this project
 set -euo pipefail

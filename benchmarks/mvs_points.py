@@ -1,5 +1,6 @@
-"""prepare's dense depth (``scene.dense``: plane sweep from the training images and
-poses), measured against the registered depth, and saved for photo_refine.py.
+"""prepare's dense depth (the plane sweep) against the registered depth, saved for photo_refine.py.
+
+``scene.dense`` sweeps planes through the training images and poses alone.
 
     python benchmarks/mvs_points.py SCENE.h5 --exclude-val 20 --save-depth depth.npz \
         [--planes 64 --neighbours 6 --scale 0.5]
@@ -10,10 +11,6 @@ them against the other training frames only. Prints the seconds, the share of
 pixels kept, and the error of the kept depths against the registered depth
 (which nothing in reloc reads for training or localizing), beside that of the
 triangulated keypoints of ``prepare`` for comparison.
-
-(The round of stop 28 also tried the dense points as extra keypoints of the
-multi-view term and the warm start; that variant of this script is in the git
-history, commit 5a29bbb.)
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""A pose refinement after RANSAC by direct image alignment to nearby training frames.
+"""The photometric refinement on a run's validation frames: 5cm/5° before and after it.
 
     python benchmarks/mvs_points.py SCENE.h5 --exclude-val 20 --save-depth depth.npz
     python benchmarks/photo_refine.py RUN/checkpoint.pt SCENE.h5 depth.npz --val-frames 20

@@ -1,4 +1,4 @@
-"""Test-time solver settings on a run's validation split (never the test split).
+"""5cm/5° on a run's validation frames for each test-time solver setting (never the test split).
 
     python benchmarks/solver_settings.py RUN/best.pt SCENE.h5 --val-frames 20 \
         --thresholds 2,3,5,7.5,10,15 --hypotheses 256 --refine-rounds 8 \
@@ -11,7 +11,7 @@ of the network input: at a lower input height one pixel covers more of the
 image), hypothesis count, refinement depth and refinement kind (``fixed`` at the
 threshold, or ``adaptive``: ``SolverOptions.adaptive_refine``), and prints the 5cm/5° share and
 the median errors of each setting. For choosing `localize`'s defaults by
-validation, as issue 15 asks, rather than by the test split.
+validation rather than by the test split.
 """
 
 from __future__ import annotations

@@ -1,6 +1,4 @@
-"""Shared by the benchmarks that study a trained run on its own validation split
-(cell_errors, keypoint_cells, shifted_inputs, solver_settings): the common arguments
-and loading.
+"""Shared by solver_settings.py and photo_refine.py: a run's network, scene and validation frames.
 
 Run those scripts as ``python benchmarks/NAME.py``: this folder is then first on
 the import path.
