@@ -76,9 +76,8 @@ def resolve_memory_format(name: str, device: torch.device) -> torch.memory_forma
 def adam(params: Iterable[torch.nn.Parameter], **options: Any) -> torch.optim.Adam:
     """``torch.optim.Adam(params, **options)`` with its fused kernel where the parameters
     live on the CPU or CUDA: one kernel over all of them instead of a loop of small ops
-    per parameter (the optimiser step of ``quarter`` 0.40 against 1.58 ms on a 2-core
-    CPU; docs/results.md, "The defaults at a float32 host's speed"). The update is
-    Adam's either way; the fused one rounds differently in the last bits."""
+    per parameter (docs/results.md, "Speed"). The update is Adam's either way; the
+    fused one rounds differently in the last bits."""
     import torch
 
     params = list(params)

@@ -1,9 +1,10 @@
 """Pose refinement after RANSAC by direct alignment to nearby training frames.
 
-Not in the paper (its poses end at RANSAC and the refinement on the inliers). The
-network's pose is usually within 5-25 cm of the truth on real images; this step
+Not in the paper (its poses end at RANSAC and the refinement on the inliers). On
+real images the network's pose is often centimetres to decimetres off; this step
 closes the last centimetres with what `prepare` derived from the training images
-and poses alone: each training frame's dense depth (``scene.dense``).
+and poses alone: each training frame's dense depth (``scene.dense``). Its constants
+were chosen on validation frames (docs/results.md, "The refinement").
 
 For a query with RANSAC's cam_from_world T0:
 
@@ -46,9 +47,8 @@ MIN_POINTS = 50
 MAX_TURN_DEG = 10.0
 MIN_CORRELATION = 0.5
 MIN_COARSE_WIDTH = 32
-"""The coarsest pyramid level is at least this wide (pixels): 4 levels on
-hololens-cafe's 270x180 dense maps, 3 on the demo's 160x120 (docs/results.md, "Two
-rounds and a coarser pyramid")."""
+"""The coarsest pyramid level is at least this wide (pixels): 4 levels on 270x180
+dense maps, 3 on 160x120 (docs/results.md, "The refinement")."""
 
 
 @dataclass(frozen=True)

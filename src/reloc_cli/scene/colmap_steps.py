@@ -32,16 +32,12 @@ COLMAP_PIXEL_OFFSET = 0.5
 """COLMAP pixel coordinate minus ours."""
 
 UPSAMPLE_BELOW_PIXELS = 640 * 480
-"""With first_octave=None, SIFT upsamples images with fewer pixels than this.
-
-Measured on synthetic 640x480 frames: first octave 0 gives ~2300 keypoints and
-~1400 with correspondences per frame at 0.4 CPU-s per frame for all of prepare;
--1 gives 1.5x the keypoints at 1.3 CPU-s. At 320x240, octave 0 leaves only ~500
-keypoints per frame.
-"""
+"""With first_octave=None, SIFT upsamples images with fewer pixels than this: below
+it octave 0 leaves too few keypoints, above it octave -1 costs more time than its
+extra keypoints are worth (docs/results.md, "Speed", "Prepare")."""
 
 EXTRACT_CHUNK = 16
-"""Images per extract_features call: enough to amortise its ~0.2 s start-up, small enough for a live bar."""
+"""Images per extract_features call: enough to amortise its start-up, small enough for a live bar."""
 
 
 @contextmanager
@@ -63,7 +59,7 @@ class ColmapOptions:
     num_threads: CPU threads for SIFT, matching and triangulation.
     max_num_features: SIFT keypoints kept per image.
     first_octave: SIFT's first octave: -1 also detects on the image upsampled 2x
-        (COLMAP's default: about 1.5x the features for 3x the time), 0 does not;
+        (COLMAP's default: more features for more time), 0 does not;
         None: -1 for images under 640x480 pixels, 0 from there on.
     sequential_overlap: each image is matched to this many next images in name
         order (plus COLMAP's quadratic overlap: i + 2^k).

@@ -21,8 +21,9 @@ class FrameCovis:
 
     keypoints_xy_K2: (K, 2) float32, pixels in this frame (native resolution) whose
         3D point is observed by at least one other training frame.
-    point_xyz_K3: (K, 3) float32, the triangulated world point of each keypoint
-        (diagnostics and tests only: the losses use the 2D observations).
+    point_xyz_K3: (K, 3) float32, the triangulated world point of each keypoint:
+        the targets of the triangulated warm start and of the diagnostics (Eq. 4
+        itself uses the 2D observations).
     obs_offsets_K1: (K + 1,) int64, observations of keypoint k are rows
         obs_offsets[k]:obs_offsets[k + 1] of the two arrays below.
     obs_frame_M: (M,) int64, index into ``SceneData.frames`` of the observing frame
@@ -109,6 +110,7 @@ class DenseDepth:
 class SceneData:
     """A prepared scene.
 
+    name: the scene's name (the dataset folder's).
     frames: every frame, train and test, image paths absolute.
     neighbour_offsets_F1 / neighbour_index: for frame f, its photometric neighbours
         are neighbour_index[neighbour_offsets[f]:neighbour_offsets[f + 1]] (indices
@@ -117,6 +119,8 @@ class SceneData:
     covis: co-visibility of training frames (empty slices for test frames).
     root: the dataset root the frames were read from.
     provenance: options, versions and counts recorded by prepare.
+    dense: the training frames' dense depth (``scene.dense``, for the photometric
+        refinement of `localize`), or None when prepare ran without it.
     """
 
     name: str

@@ -4,12 +4,9 @@
 recipe). The multi-view term (Eq. 4) and the warm start train the output cells
 that hold a corresponded keypoint (Eq. 4's P*); the other cells (P-) get only the
 single-view angle term, which fixes their rays but not their depth, and a small
-share of the gradient. On hololens-cafe (508 corresponded keypoints per frame,
-0.38 per output cell at 240 px) the ``fast`` recipe at 240 px left the P-
-cells of its own training frames at a median 56 cm from the truth after 15
-minutes, the P* cells at 14 cm; at 120 px (about 1.5 keypoints per cell) 30 cm and
-9 cm, and the validation poses were closer (docs/results.md). The demo scene has
-2207 per frame, 1.84 per cell at 240 px.
+share of the gradient. On a scene with few corresponded keypoints per output cell
+a lower input height puts more of them in each cell, and its validation poses were
+closer (docs/results.md, "The `fast` recipe's settings").
 
 The rule: train at the recipe's height H unless the training frames hold fewer
 than ``MIN_KEYPOINTS_PER_CELL`` corresponded keypoints per output cell there (mean
@@ -33,7 +30,8 @@ if TYPE_CHECKING:
 
 MIN_KEYPOINTS_PER_CELL = 1.0
 """Fewer corresponded keypoints per output cell than this at the recipe's height
-halves it (between hololens-cafe's 0.38 and the demo's 1.84)."""
+halves it (between the two scenes measured: docs/results.md, "The `fast` recipe's
+settings")."""
 
 
 @dataclass(frozen=True)
