@@ -8,7 +8,7 @@ with prediction grid (3, h, w):
   L_multi = single + lambda * multi
 
 **One record per cell.** COLMAP gives keypoints, and a cell's 8x8 block may hold
-several (the demo scene: about 2200 over 1200 cells). Each occupied cell counts
+several (about two on the demo scene's cells). Each occupied cell counts
 once, through the keypoint nearest its centre (``grid.one_per_cell``, ties to the
 lower index); the others in that cell are not used this step. The cell is chosen
 after the random shift and crop, on the grid of the sample itself.

@@ -243,9 +243,10 @@ RECIPES: dict[str, dict[str, Any]] = {
         "lr_milestones": tuple(k / 450_000 for k in (250_000, 300_000, 350_000, 400_000)),
         "grad_clip_norm": None,
     },
-    # A CPU recipe, not the paper's method (docs/training.md, "The fast recipe"). It never
-    # changes the loss spec; it adds the triangulated warm start (sparse SfM points as
-    # supervision, not in the paper) for the whole run, because without it depth runs away.
+    # A CPU recipe, not the paper's method (docs/training.md's recipe table; why each
+    # value: docs/results.md, "The `fast` recipe's settings"). It never changes the loss
+    # spec; it adds the triangulated warm start (sparse SfM points as supervision, not in
+    # the paper) for the whole run, because without it depth runs away.
     "fast": {
         "arch": "quarter",
         "image_height": 240,
