@@ -10,11 +10,11 @@ from typing import Any
 import pytest
 import torch
 
+from helpers.box_scene import BoxScene
 from reloc_cli.errors import ConfigError
 from reloc_cli.localization.localize import LocalizeConfig, localize
 from reloc_cli.training.config import OPTION_GROUPS, TrainConfig, build_config, flat_options
 from reloc_cli.training.loop import train
-from test_training_scene import BoxScene, build_box_scene
 
 # A config as `reloc train` wrote it before the groups (TrainConfig.to_dict of that
 # version, for --loss ang+multi --arch tiny ... --warm-iterations 4 --proxy-depth 2.5).
@@ -31,11 +31,6 @@ FLAT: dict[str, Any] = {
     "scene_path": "SCENE", "seed": 0, "threads": 1, "val_every": 1000, "val_fold_at": None,
     "val_frames": 0, "warm_iterations": 4, "warmup_iterations": 0,
 }  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
-    return build_box_scene(tmp_path_factory.mktemp("box"), width=64, height=48)
 
 
 def test_the_flat_layout_reads_as_the_grouped_config() -> None:

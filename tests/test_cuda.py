@@ -17,24 +17,19 @@ import numpy as np
 import pytest
 import torch
 
+from helpers.box_scene import BoxScene
 from reloc_cli.localization.localize import LocalizeConfig, localize
 from reloc_cli.localization.pose_file import read_pose_file
 from reloc_cli.training.checkpoint import load_inference_model
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.loop import train
 from reloc_cli.training.metrics_log import read_metrics
-from test_training_scene import BoxScene, build_box_scene
 
 DEVICE = os.environ.get("RELOC_TEST_DEVICE", "cuda")
 
 pytestmark = pytest.mark.skipif(
     DEVICE == "cuda" and not torch.cuda.is_available(), reason="no CUDA device"
 )
-
-
-@pytest.fixture(scope="module")
-def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
-    return build_box_scene(tmp_path_factory.mktemp("box"), width=64, height=48)
 
 
 def config(box: BoxScene, out: Path, device: str, **kw: Any) -> TrainConfig:

@@ -75,7 +75,7 @@ def test_demo_ends_with_the_html_report(tmp_path: Path) -> None:
 def test_hololens_example_runs_both_losses(tmp_path: Path) -> None:
     """examples/hololens.sh in a tiny configuration: a prepared scene in OUT is used as
     it is; both losses train, localize, and one side-by-side report prints."""
-    from test_training_scene import build_box_scene
+    from helpers.box_scene import build_box_scene
 
     out = tmp_path / "holo-out"
     out.mkdir()

@@ -13,8 +13,8 @@ import pycolmap
 import pytest
 from typer.testing import CliRunner
 
-from _localize_fixtures import network_input
-from _report_fixtures import FAILING, OPTIONS, World, build_world
+from helpers.report_world import FAILING, OPTIONS, World, build_world
+from helpers.stand_in_model import network_input
 from reloc_cli import geometry as g
 from reloc_cli.cli.app import app
 from reloc_cli.cli.common import Loaders
@@ -198,7 +198,7 @@ def world(tmp_path: Path) -> World:
 
 
 def test_predicted_points_keep_exactly_the_final_poses_inliers(world: World) -> None:
-    from _localize_fixtures import exact_coordinates
+    from helpers.stand_in_model import exact_coordinates
 
     predicted = predict_scene_points(
         world.run, world.scene, solver_options=OPTIONS, device="cpu", model_loader=world.load_model

@@ -9,10 +9,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from _localize_fixtures import make_images, stand_in_model
-from reloc_cli.data.frame import Frame
+from helpers.stand_in_model import make_images, stand_in_model, truth_frames
 from reloc_cli.errors import ConfigError, InputError
-from reloc_cli.geometry import invert_rigid, pose_errors, scale_intrinsics
+from reloc_cli.geometry import pose_errors, scale_intrinsics
 from reloc_cli.grid import cell_centres_pixels_np as cell_pixels
 from reloc_cli.localization.inputs import expand_image_paths, loose_images, parse_intrinsics
 from reloc_cli.localization.localize import (
@@ -106,20 +105,7 @@ def test_focal_puts_the_principal_point_at_the_centre(tmp_path, run_dir):
 
 def test_scene_split_and_failed_frame(tmp_path, run_dir):
     images = make_images(tmp_path / "data", 4, K_NATIVE, seed=5)
-    frames = [
-        Frame(
-            name=img.path.name,
-            image_path=img.path,
-            world_from_cam=invert_rigid(img.cam_from_world),
-            K=img.K,
-            width=img.width,
-            height=img.height,
-            split="train" if i == 0 else "test",
-            sequence="seq-01",
-            index=i,
-        )
-        for i, img in enumerate(images)
-    ]
+    frames = truth_frames(images[:1], "train", 0) + truth_frames(images[1:], "test", 1)
     scene = SceneData.bare("fake", tmp_path / "data", frames)
     scene_path = save_scene(tmp_path / "scene.h5", scene)
     model = stand_in_model(images, nan_images=(2,))

@@ -11,7 +11,8 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from _localize_fixtures import make_images, stand_in_model
+from helpers.cli import one_error_line
+from helpers.stand_in_model import make_images, stand_in_model
 from reloc_cli.cli.app import app
 from reloc_cli.cli.common import Loaders
 from reloc_cli.localization.pose_file import read_pose_file
@@ -30,12 +31,9 @@ def invoke(*args, loaders: Loaders | None = None):
 
 
 def assert_one_line_error(result, *fragments: str) -> None:
-    assert result.exit_code == 1, result.output
-    assert "Traceback" not in result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
+    line = one_error_line(result)
     for fragment in fragments:
-        assert fragment in lines[0], lines[0]
+        assert fragment in line, line
 
 
 @pytest.fixture

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from _localize_fixtures import LookupNet, image_key, network_input
+from helpers.stand_in_model import LookupNet, image_key, network_input
 from reloc_cli.data.images import load_depth_m, load_rgb
 from reloc_cli.data.read import read_dataset
 from reloc_cli.geometry import pose_errors, transform_points, unproject

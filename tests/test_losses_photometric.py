@@ -7,6 +7,7 @@ import math
 import pytest
 import torch
 
+from helpers.two_views import rigid
 from reloc_cli.losses.batch import PhotometricTargets
 from reloc_cli.losses.photometric import (
     photometric_loss,
@@ -15,7 +16,6 @@ from reloc_cli.losses.photometric import (
     ssim_3x3,
     upsampled_to,
 )
-from test_losses_multiview import rigid
 
 F64 = torch.float64
 H, W = 24, 32  # the prediction grid, and the size both images are given at

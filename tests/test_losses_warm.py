@@ -8,8 +8,8 @@ import dataclasses
 import pytest
 import torch
 
+from helpers.two_views import F64, H_CELLS, W_CELLS, targets_for, true_grid
 from reloc_cli.losses.multiview import sample_at_keypoints, triangulated_term
-from test_losses_multiview import F64, H_CELLS, W_CELLS, targets_for, true_grid
 
 
 def _setup():

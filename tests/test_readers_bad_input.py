@@ -10,7 +10,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
-from _readers_fixtures import make_7scenes, make_cambridge, make_colmap_text, make_dsac
+from helpers.datasets import make_7scenes, make_cambridge, make_colmap_text, make_dsac
 from reloc_cli.cli.common import handle_errors
 from reloc_cli.data.frame import Frame
 from reloc_cli.data.images import load_depth_m, load_rgb

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from _readers_fixtures import make_cambridge
+from helpers.datasets import make_cambridge
 from reloc_cli.data.images import load_frame_rgb, load_rgb
 from reloc_cli.data.read import ReaderOptions, detect_format, read_dataset
 from reloc_cli.geometry import project, transform_points

@@ -7,8 +7,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from _readers_fixtures import make_dsac
-from reloc_cli.data.depth_check import depth_agreement
+from helpers.datasets import make_dsac
+from helpers.depth_check import depth_agreement
 from reloc_cli.data.images import depth_intrinsics, load_depth_m
 from reloc_cli.data.read import ReaderOptions, detect_format, read_dataset
 

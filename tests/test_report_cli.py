@@ -10,9 +10,10 @@ import h5py
 import pytest
 from typer.testing import CliRunner
 
+from helpers import cli
+from helpers.report_case import write_case
 from reloc_cli.cli.app import app
 from reloc_cli.cli.common import Loaders
-from test_report import write_case
 
 
 @pytest.fixture
@@ -28,12 +29,9 @@ def invoke(*args: str, loaders: Loaders | None = None):
 
 
 def one_error_line(result) -> str:
-    assert result.exit_code == 1, result.output
-    assert "Traceback" not in result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    assert lines[0].startswith("error: ")
-    return lines[0]
+    line = cli.one_error_line(result)
+    assert line.startswith("error: ")
+    return line
 
 
 def test_report_against_a_ground_truth_pose_file(case):

@@ -18,8 +18,10 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from _browser import Chromium, find_chromium
-from _report_fixtures import FAILING, N_TEST, N_TRAIN, World, build_world
+from helpers.browser import Chromium, find_chromium
+from helpers.report_case import config as case_config
+from helpers.report_case import write_case
+from helpers.report_world import FAILING, N_TEST, N_TRAIN, World, build_world
 from reloc_cli.cli.app import app
 from reloc_cli.cli.common import Loaders
 from reloc_cli.evaluation import build_report
@@ -36,8 +38,6 @@ from reloc_cli.evaluation.html_views import (
 from reloc_cli.evaluation.report import ReportConfig
 from reloc_cli.evaluation.svg import Chart, nice_ticks
 from reloc_cli.training.metrics_log import read_metrics
-from test_report import config as case_config
-from test_report import write_case
 
 
 def invoke(*args, loaders: Loaders | None = None):

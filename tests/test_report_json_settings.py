@@ -10,7 +10,7 @@ from pathlib import Path
 
 from typer.testing import CliRunner
 
-from _report_fixtures import OPTIONS, build_world
+from helpers.report_world import OPTIONS, build_world
 from reloc_cli.cli.app import app
 from reloc_cli.localization.localize import LocalizeConfig, localize
 from reloc_cli.training.config import TrainConfig

@@ -15,6 +15,7 @@ import pytest
 from rich.console import Console
 
 import reloc_cli
+from helpers.box_scene import BoxScene
 from reloc_cli.cli.progress import TrainingBars
 from reloc_cli.errors import CheckpointError
 from reloc_cli.progress import Recorder
@@ -24,14 +25,8 @@ from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.loop import train
 from reloc_cli.training.metrics_log import append_metrics
 from reloc_cli.training.run_folder import LAYOUT_VERSION, RunFolder, checkpoint_path
-from test_training_scene import BoxScene, build_box_scene
 
 META = RunMetadata("tiny", 48, 64, (0.0, 0.0, 0.0), "box", "ang", 10)
-
-
-@pytest.fixture(scope="module")
-def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
-    return build_box_scene(tmp_path_factory.mktemp("box"), width=64, height=48)
 
 
 def test_paths_and_the_folder_of_a_checkpoint(tmp_path: Path) -> None:

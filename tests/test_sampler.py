@@ -9,19 +9,14 @@ import numpy as np
 import pytest
 import torch
 
+from helpers.box_scene import BoxScene
 from reloc_cli.errors import ConfigError
 from reloc_cli.geometry import project, scale_intrinsics
 from reloc_cli.grid import input_size as training_size
 from reloc_cli.scene.data import CovisibilityTable
 from reloc_cli.training.sampler import FrameSampler, SamplerOptions
-from test_training_scene import BoxScene, build_box_scene
 
-
-@pytest.fixture(scope="module")
-def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
-    return build_box_scene(
-        tmp_path_factory.mktemp("box"), width=80, height=60, train_per_sequence=4
-    )
+BOX_OPTIONS = {"width": 80, "height": 60, "train_per_sequence": 4}  # the box fixture's room
 
 
 def make(box: BoxScene, seed: int = 0, **options: object) -> FrameSampler:

@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 
+from helpers.box_scene import BoxScene
 from reloc_cli.evaluation.scoring import score_test_split
 from reloc_cli.localization.pose_file import read_pose_file
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.loop import train
-from test_training_scene import build_box_scene
 
 
-def test_scores_every_kth_test_frame(tmp_path: Path) -> None:
-    box = build_box_scene(tmp_path / "box", width=48, height=40, test_frames=3)
+def test_scores_every_kth_test_frame(box_scenes: Callable[..., BoxScene], tmp_path: Path) -> None:
+    box = box_scenes(width=48, height=40, test_frames=3)
     run = tmp_path / "run"
     config = TrainConfig(
         scene_path=box.path, out_dir=run, loss="ang", arch="tiny", iterations=1,

@@ -14,6 +14,8 @@ import numpy as np
 import pytest
 import torch
 
+from helpers.box_scene import BoxScene
+from helpers.tiny_run import tiny, weights
 from reloc_cli.errors import CheckpointError, ConfigError, TrainingDiverged
 from reloc_cli.losses.spec import LOSS_SPECS
 from reloc_cli.training import loop
@@ -22,33 +24,6 @@ from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.loop import train
 from reloc_cli.training.metrics_log import read_metrics
 from reloc_cli.training.setup import mean_camera_centre
-from test_training_scene import BoxScene, build_box_scene
-
-
-@pytest.fixture(scope="module")
-def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
-    return build_box_scene(tmp_path_factory.mktemp("box"), width=64, height=48)
-
-
-def tiny(box: BoxScene, out: Path, **kw: Any) -> TrainConfig:
-    options: dict[str, Any] = {
-        "loss": "ang",
-        "arch": "tiny",
-        "iterations": 12,
-        "image_height": 48,
-        "lr": 1e-3,
-        "device": "cpu",
-        "threads": 1,
-        "log_every": 4,
-        "checkpoint_every": 5,
-        "seed": 0,
-    }
-    options.update(kw)
-    return TrainConfig(scene_path=box.path, out_dir=out, **options)
-
-
-def weights(run_dir: Path) -> dict[str, torch.Tensor]:
-    return read_checkpoint(run_dir)["model"]
 
 
 def assert_same_weights(a: dict[str, torch.Tensor], b: dict[str, torch.Tensor]) -> None:

@@ -23,27 +23,27 @@ From the same random start (same seed, so the same initial weights):
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
+from helpers.box_scene import BoxScene, cell_world_points
 from reloc_cli.data.images import load_rgb
 from reloc_cli.training.checkpoint import load_inference_model
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.loop import train
 from reloc_cli.training.run_folder import RunFolder
-from test_training_scene import BoxScene, build_box_scene, cell_world_points
 
 W, H = 48, 40
 
 
 @pytest.fixture(scope="module")
-def wall(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
+def wall(box_scenes: Callable[..., BoxScene]) -> BoxScene:
     # one wall seen from places up to 1 m apart: depth is observable across views
-    folder = tmp_path_factory.mktemp("wall")
-    return build_box_scene(folder, width=W, height=H, train_per_sequence=6, spread=1.0, facing=0.0)
+    return box_scenes(width=W, height=H, train_per_sequence=6, spread=1.0, facing=0.0)
 
 
 def evaluate(box: BoxScene, run: Path, width: int = W, height: int = H) -> tuple[float, float]:
@@ -122,10 +122,10 @@ def test_multiview_term_recovers_the_scene_coordinates(wall: BoxScene, tmp_path:
 
 
 @pytest.mark.slow
-def test_ang_brings_the_3d_error_below_its_start(tmp_path: Path) -> None:
-    box = build_box_scene(
-        tmp_path / "wall", width=160, height=120, train_per_sequence=6, spread=1.0, facing=0.0
-    )
+def test_ang_brings_the_3d_error_below_its_start(
+    box_scenes: Callable[..., BoxScene], tmp_path: Path
+) -> None:
+    box = box_scenes(width=160, height=120, train_per_sequence=6, spread=1.0, facing=0.0)
     _, start = run(box, tmp_path / "start", "ang", 1, height=120)
     run(box, tmp_path / "ang", "ang", 4000, height=120, snapshots=4)
     ang = error_curve(box, tmp_path / "ang")

@@ -9,30 +9,18 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
+from helpers.box_scene import BoxScene
+from helpers.cli import TINY, one_error_line
 from reloc_cli.cli.app import app
 from reloc_cli.losses.spec import LOSS_SPECS
 from reloc_cli.training import loop
 from reloc_cli.training.checkpoint import read_checkpoint
-from test_training_scene import BoxScene, build_box_scene
 
-TINY = ["--arch", "tiny", "--image-height", "48", "--device", "cpu", "--threads", "1", "-q"]
-
-
-@pytest.fixture(scope="module")
-def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
-    return build_box_scene(tmp_path_factory.mktemp("box"), train_per_sequence=4, test_frames=1)
+BOX_OPTIONS = {"train_per_sequence": 4, "test_frames": 1}  # the box fixture's room
 
 
 def invoke(*args: Any) -> Any:
     return CliRunner().invoke(app, ["train", *map(str, args)])
-
-
-def one_error_line(result: Any) -> str:
-    assert result.exit_code == 1, result.output
-    assert "Traceback" not in result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    return lines[0]
 
 
 def test_tiny_run_then_resume(box: BoxScene, tmp_path: Path) -> None:

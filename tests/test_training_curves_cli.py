@@ -6,22 +6,19 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import pytest
 from typer.testing import CliRunner
 
+from helpers.box_scene import BoxScene
+from helpers.cli import TINY as TINY_RUN
 from reloc_cli.cli import train as train_cli
 from reloc_cli.cli.app import app
 from reloc_cli.evaluation import plots
 from reloc_cli.training.checkpoint import read_checkpoint
-from test_training_scene import BoxScene, build_box_scene
 
-TINY = ["--arch", "tiny", "--image-height", "48", "--device", "cpu", "--threads", "1", "-q"]
-TINY += ["--log-every", "2", "--checkpoint-every", "3"]
+TINY = [*TINY_RUN, "--log-every", "2", "--checkpoint-every", "3"]
 
 
-@pytest.fixture(scope="module")
-def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
-    return build_box_scene(tmp_path_factory.mktemp("box"), train_per_sequence=4, test_frames=1)
+BOX_OPTIONS = {"train_per_sequence": 4, "test_frames": 1}  # the box fixture's room
 
 
 def invoke(*args: Any) -> Any:

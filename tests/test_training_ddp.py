@@ -1,6 +1,6 @@
 """Data-parallel training (torch.distributed, gloo on the CPU, one thread per rank).
 
-The test process plays rank 0 and a second process (``_ddp_rank.py``) rank 1, so a
+The test process plays rank 0 and a second process (``helpers/ddp_rank.py``) rank 1, so a
 2-rank run costs one extra process start; ``test_training_ddp_cli.py`` runs the
 real launcher (`reloc train --nproc 2`, torchrun) end to end.
 
@@ -22,6 +22,7 @@ import socket
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -30,17 +31,17 @@ import pytest
 import torch
 
 import reloc_cli
+from helpers.box_scene import BoxScene
+from helpers.tiny_run import tiny, weights
 from reloc_cli.errors import ConfigError, DistributedError
 from reloc_cli.training.checkpoint import read_checkpoint
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.distributed import Ranks, joined
 from reloc_cli.training.loop import TrainResult, train
 from reloc_cli.training.metrics_log import read_metrics
-from test_training import tiny, weights
-from test_training_scene import BoxScene, build_box_scene
 
 SRC = Path(reloc_cli.__file__).resolve().parents[1]
-WORKER = Path(__file__).with_name("_ddp_rank.py")
+WORKER = Path(__file__).parent / "helpers" / "ddp_rank.py"
 JOIN_TIMEOUT_S = 600.0  # a loaded machine may take minutes to import torch in rank 1
 
 # every source of randomness: shifts, crops, multi-view draws, photometric neighbours
@@ -116,9 +117,8 @@ class Runs:
 
 
 @pytest.fixture(scope="module")
-def runs(tmp_path_factory: pytest.TempPathFactory) -> Runs:
+def runs(box: BoxScene, tmp_path_factory: pytest.TempPathFactory) -> Runs:
     folder = tmp_path_factory.mktemp("ddp")
-    box = build_box_scene(folder / "box", width=64, height=48)
     two = {**KW, "batch_size": PER_RANK_BATCH}
     straight_cfg = tiny(box, folder / "straight", **two)
     killed_cfg = tiny(box, folder / "killed", **two)
@@ -299,7 +299,7 @@ def test_shard_slices_every_batch_field() -> None:
 
 
 def test_a_one_process_group_trains_as_one_process(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    box_scenes: Callable[..., BoxScene], tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     """The whole data-parallel path (gloo group, DDP, metric and stop agreement) in this
     process with a world of 1: bit for bit a plain run, and recorded as data-parallel."""
@@ -310,7 +310,7 @@ def test_a_one_process_group_trains_as_one_process(
 
     from reloc_cli.cli.train import summary_table
 
-    box = build_box_scene(tmp_path / "box", width=64, height=48, train_per_sequence=4)
+    box = box_scenes(width=64, height=48, train_per_sequence=4)
     short = {"loss": "ang+multi", "crop_size": (32, 24), "iterations": 6, "log_every": 3,
              "checkpoint_every": 3, "batch_size": 2}  # fmt: skip
     plain = train(tiny(box, tmp_path / "plain", **short))

@@ -18,9 +18,9 @@ from pathlib import Path
 import pytest
 
 import reloc_cli
+from helpers.box_scene import BoxScene, build_box_scene
 from reloc_cli.training.checkpoint import read_checkpoint
 from reloc_cli.training.metrics_log import read_metrics
-from test_training_scene import build_box_scene
 
 SRC = Path(reloc_cli.__file__).resolve().parents[1]
 TINY = [
@@ -79,8 +79,7 @@ def rank_pid(rank: int, ancestor: int) -> int:
 
 
 @pytest.mark.slow
-def test_nproc_ctrl_c_resume_and_a_killed_rank(tmp_path: Path) -> None:
-    box = build_box_scene(tmp_path / "box", width=64, height=48)
+def test_nproc_ctrl_c_resume_and_a_killed_rank(box: BoxScene, tmp_path: Path) -> None:
     run = tmp_path / "run"
     train = reloc(
         "train", str(box.path), "--out", str(run), "--nproc", "2", "--iterations", "100000", *TINY

@@ -12,25 +12,15 @@ from typing import Any
 import pytest
 from typer.testing import CliRunner
 
+from helpers.box_scene import BoxScene
+from helpers.cli import one_error_line
 from reloc_cli.cli import torchrun as launcher
 from reloc_cli.cli.app import app
 from reloc_cli.errors import ConfigError
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.many import SceneJob, plan, run_state, summarize, train_many
-from test_training_scene import BoxScene, build_box_scene
 
-
-@pytest.fixture(scope="module")
-def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
-    return build_box_scene(tmp_path_factory.mktemp("box"), train_per_sequence=4, test_frames=1)
-
-
-def one_error_line(result: Any) -> str:
-    assert result.exit_code == 1, result.output
-    assert "Traceback" not in result.output
-    lines = result.stderr.strip().splitlines()
-    assert len(lines) == 1, result.stderr
-    return lines[0]
+BOX_OPTIONS = {"train_per_sequence": 4, "test_frames": 1}  # the box fixture's room
 
 
 def test_nproc_hands_torchrun_the_given_options(

@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
 
+from helpers.box_scene import BoxScene
 from reloc_cli.training.config import OPTION_GROUPS, TrainConfig, build_config, recipe_overrides
 from reloc_cli.training.loop import train
 from reloc_cli.training.metrics_log import read_metrics
 from reloc_cli.training.schedule import learning_rate
-from test_training_scene import build_box_scene
 
 DOC = Path(__file__).resolve().parents[1] / "docs" / "training.md"
 
@@ -104,8 +105,10 @@ def test_warmup_and_cosine_schedule() -> None:
     assert learning_rate(config.optim, 999) < 1e-6
 
 
-def test_fast_recipe_smoke_run_lowers_the_loss(tmp_path: Path) -> None:
-    box = build_box_scene(tmp_path / "box", width=64, height=48, train_per_sequence=6)
+def test_fast_recipe_smoke_run_lowers_the_loss(
+    box_scenes: Callable[..., BoxScene], tmp_path: Path
+) -> None:
+    box = box_scenes(width=64, height=48, train_per_sequence=6)
     config = build_config(
         box.path, tmp_path / "run", recipe="fast", loss="ang+multi", arch="tiny",
         image_height=48, crop_size=(32, 24), iterations=100, warmup_iterations=10,
@@ -147,15 +150,13 @@ def test_an_explicit_image_height_fixes_the_height() -> None:
     assert not build_config(Path("s.h5"), Path("run")).sampler.height_from_scene  # paper
 
 
-def test_the_input_height_follows_the_scenes_keypoints_per_cell(tmp_path: Path) -> None:
+def test_the_input_height_follows_the_scenes_keypoints_per_cell(
+    box_scenes: Callable[..., BoxScene], tmp_path: Path
+) -> None:
     from reloc_cli.training.scene_defaults import MIN_KEYPOINTS_PER_CELL, choose_image_height
 
-    dense = build_box_scene(
-        tmp_path / "d", width=64, height=48, train_per_sequence=3, keypoint_step=4
-    )
-    sparse = build_box_scene(
-        tmp_path / "s", width=64, height=48, train_per_sequence=3, keypoint_step=16
-    )
+    dense = box_scenes(width=64, height=48, train_per_sequence=3, keypoint_step=4)
+    sparse = box_scenes(width=64, height=48, train_per_sequence=3, keypoint_step=16)
     keep = choose_image_height(dense.scene, dense.scene.split_indices("train"), 48)
     assert keep.keypoints_per_cell >= MIN_KEYPOINTS_PER_CELL and keep.height == 48
     halve = choose_image_height(sparse.scene, sparse.scene.split_indices("train"), 48)

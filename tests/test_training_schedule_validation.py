@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 import torch
 
+from helpers.box_scene import BoxScene
 from reloc_cli.errors import ConfigError
 from reloc_cli.grid import cell_centres_pixels
 from reloc_cli.losses.batch import MultiViewTargets
@@ -18,14 +19,8 @@ from reloc_cli.training.config import TrainConfig, build_config, parse_milestone
 from reloc_cli.training.diagnostics import prediction_diagnostics, scene_scale
 from reloc_cli.training.schedule import learning_rate
 from reloc_cli.training.validation import trajectory_order, validation_frames
-from test_training_scene import BoxScene, build_box_scene
 
-
-@pytest.fixture(scope="module")
-def box(tmp_path_factory: pytest.TempPathFactory) -> BoxScene:
-    return build_box_scene(
-        tmp_path_factory.mktemp("box"), width=64, height=48, train_per_sequence=12
-    )
+BOX_OPTIONS = {"train_per_sequence": 12}  # the box fixture's room
 
 
 def test_validation_frames_are_whole_blocks_spread_along_the_trajectory(box: BoxScene) -> None:

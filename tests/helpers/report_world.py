@@ -1,7 +1,7 @@
 """A small localized "world" for the HTML report and export tests, without training.
 
 Noise images with known poses form a real scene file (train + test frames); the
-stand-in network of _localize_fixtures returns exact scene coordinates (30 %
+stand-in network of helpers/stand_in_model.py returns exact scene coordinates (30 %
 outliers, some NaN) and all-NaN for one test frame, which therefore fails. The
 real ``localize`` writes the pose file and side file; a run folder holds a
 config.json and a metrics.jsonl as ``reloc train`` writes them.
@@ -14,10 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from _localize_fixtures import TruthImage, make_images, stand_in_model
+from helpers.stand_in_model import TruthImage, make_images, stand_in_model, truth_frames
 from reloc_cli.cli.common import Loaders
-from reloc_cli.data.frame import Frame
-from reloc_cli.geometry import invert_rigid
 from reloc_cli.localization.localize import LocalizeConfig, localize
 from reloc_cli.scene.data import SceneData
 from reloc_cli.scene.io import save_scene
@@ -57,23 +55,6 @@ class World:
         return Loaders(model=self.load_model)
 
 
-def _frames(images: list[TruthImage], split: str, start: int) -> list[Frame]:
-    return [
-        Frame(
-            name=img.path.name,
-            image_path=img.path,
-            world_from_cam=invert_rigid(img.cam_from_world),
-            K=img.K,
-            width=img.width,
-            height=img.height,
-            split=split,  # type: ignore[arg-type]
-            sequence="seq-01",
-            index=start + i,
-        )
-        for i, img in enumerate(images)
-    ]
-
-
 def write_run_folder(run: Path, scene: Path, iterations: int = 400) -> None:
     """config.json and metrics.jsonl as `reloc train` writes them (made-up values)."""
     config = TrainConfig(
@@ -110,7 +91,7 @@ def build_world(root: Path, seed: int = 3) -> World:
     images = make_images(root / "data", N_TRAIN + N_TEST, K, seed=seed)
     train, test = images[:N_TRAIN], images[N_TRAIN:]
     scene = SceneData.bare(
-        "stand-in", root / "data", _frames(train, "train", 0) + _frames(test, "test", 100)
+        "stand-in", root / "data", truth_frames(train, "train", 0) + truth_frames(test, "test", 100)
     )
     scene_path = save_scene(root / "scene.h5", scene)
     run = root / "run"

@@ -1,4 +1,4 @@
-"""One rank of a data-parallel test run, in its own process: ``python _ddp_rank.py JOBS.json``.
+"""One rank of a data-parallel test run, in its own process: ``python ddp_rank.py JOBS.json``.
 
 JOBS.json is a list of jobs, run one after the other, each
 ``{"config": TrainConfig.to_dict(), "port": MASTER_PORT, "kill_at": n or null,

@@ -9,7 +9,7 @@ which is more reliable than parsing ``--enable-logging=stderr`` output. Every
 request the page makes is seen as ``Network.requestWillBeSent``.
 
 Usage as a script (the screenshot in docs/report.md was made so):
-    python tests/_browser.py report.html shot.png [width height]
+    python tests/helpers/browser.py report.html shot.png [width height]
 """
 
 from __future__ import annotations

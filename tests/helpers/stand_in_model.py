@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 import torch
 
+from reloc_cli.data.frame import Frame
 from reloc_cli.geometry import invert_rigid, quat_wxyz_to_matrix, rigid, transform_points, unproject
 from reloc_cli.training.checkpoint import InferenceModel
 
@@ -117,3 +118,21 @@ def stand_in_model(
         iteration=123,
         config={},
     )
+
+
+def truth_frames(images: list[TruthImage], split: str, start: int) -> list[Frame]:
+    """Scene frames of the images, in one split, indexed from ``start`` (sequence seq-01)."""
+    return [
+        Frame(
+            name=img.path.name,
+            image_path=img.path,
+            world_from_cam=invert_rigid(img.cam_from_world),
+            K=img.K,
+            width=img.width,
+            height=img.height,
+            split=split,  # type: ignore[arg-type]
+            sequence="seq-01",
+            index=start + i,
+        )
+        for i, img in enumerate(images)
+    ]
