@@ -14,7 +14,7 @@ from typer.testing import CliRunner
 from reloc_cli.cli.app import app
 from reloc_cli.cli.report_table import render_report
 from reloc_cli.data.frame import Frame
-from reloc_cli.evaluation.html import accuracy_table
+from reloc_cli.evaluation.html_accuracy import accuracy_table
 from reloc_cli.evaluation.report import ReportConfig, build_report
 from reloc_cli.localization.pose_file import PoseRecord, write_pose_file
 from reloc_cli.scene.data import CovisibilityTable, SceneData

@@ -25,14 +25,14 @@ from reloc_cli.cli.common import Loaders
 from reloc_cli.evaluation import build_report
 from reloc_cli.evaluation.curves import training_curves, write_training_curves
 from reloc_cli.evaluation.html import render_html
-from reloc_cli.evaluation.html_views import (
+from reloc_cli.evaluation.html_status import (
     STATUS_FAILED,
     STATUS_NOT_LOCALIZED,
     STATUS_OK,
     error_ratio,
     frame_status,
-    view_basis,
 )
+from reloc_cli.evaluation.html_views import view_basis
 from reloc_cli.evaluation.report import ReportConfig
 from reloc_cli.evaluation.svg import Chart, nice_ticks
 from reloc_cli.training.metrics_log import read_metrics

@@ -3,7 +3,7 @@
 One home for which logged metric goes in which panel; two renderings of the
 panels: ``write_training_curves`` (a PNG through matplotlib, the ``plot``
 extra; what ``reloc train`` writes as ``curves.png`` at each checkpoint) and
-the HTML report's inline SVG (``evaluation.html``).
+the HTML report's inline SVG (``evaluation.html_settings``).
 
 Panels (each only when its metrics were logged):
 - loss: the total loss and each term (single, multi, photo, tri, init), unweighted

@@ -1,10 +1,9 @@
-"""The HTML report's per-frame status and its views of a scene (``evaluation.html``).
+"""The HTML report's scene views: per scene and run, a top and a side view.
 
-A frame is ok (within the threshold), failed (a pose outside it) or not localized
-(no pose); its colour follows max(t / t_threshold, r / r_threshold) on a log
-scale. The top and side views draw the camera centres (training grey, true test
-centres hollow, estimated ones filled and joined to the true ones, not-localized
-frames as crosses) and optionally a model's predicted scene points, in the frame
+They draw the camera centres (training grey, true test centres hollow, estimated
+ones filled and joined to the true ones by lines coloured by the frame's error
+ratio, ``evaluation.html_status``; not-localized frames as crosses) and optionally
+a model's predicted scene points (``model_cloud``), in the frame
 of ``view_basis``: "up" is minus the mean of the cameras' y axes (OpenCV y points
 down), falling back to the direction in which the centres vary least; the first
 horizontal axis is the main direction of the training camera centres, the second
@@ -13,19 +12,19 @@ completes a right-handed frame. Coordinates are metres from the mean training ca
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
+from html import escape
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from reloc_cli.evaluation.errors import FrameError
+from reloc_cli.evaluation.html_status import error_ratio, ratio_colour
 from reloc_cli.evaluation.report import Report, RunReport
 from reloc_cli.evaluation.runs import GroundTruth
 from reloc_cli.evaluation.summary import Threshold
-from reloc_cli.evaluation.svg import Chart, error_colour
+from reloc_cli.evaluation.svg import Chart, FigureIds, axis_limits
 from reloc_cli.geometry import invert_rigid
 from reloc_cli.progress import SILENT, ProgressSink
 
@@ -33,42 +32,6 @@ if TYPE_CHECKING:
     from reloc_cli.localization.localize import ModelLoader
 
 MAX_CLOUD_POINTS = 2500
-STATUS_OK, STATUS_FAILED, STATUS_NOT_LOCALIZED = "ok", "failed", "not localized"
-
-
-# ---- per-frame status ---------------------------------------------------------------------
-def frame_status(e: FrameError, threshold: Threshold) -> str:
-    """ok: within the threshold; failed: a pose outside it; not localized: no pose."""
-    if e.failed:
-        return STATUS_NOT_LOCALIZED
-    if e.t_err_m < threshold.t_m and e.r_err_deg < threshold.r_deg:
-        return STATUS_OK
-    return STATUS_FAILED
-
-
-def error_ratio(e: FrameError, threshold: Threshold) -> float:
-    """max(t / t_threshold, r / r_threshold): 1 on the threshold, inf when not localized."""
-    if e.failed:
-        return math.inf
-    return max(e.t_err_m / threshold.t_m, e.r_err_deg / threshold.r_deg)
-
-
-def ratio_colour(ratio: float) -> str:
-    """Green at 1/4 of the threshold or less, yellow on it, red at 4x or more."""
-    if not math.isfinite(ratio):
-        return error_colour(1.0)
-    return error_colour((math.log2(max(ratio, 1e-9)) + 2.0) / 4.0)
-
-
-class FigureIds:
-    """Unique element ids within one page: ``ids("view-top")`` -> "view-top-1", then -2, ..."""
-
-    def __init__(self) -> None:
-        self.n = 0
-
-    def __call__(self, stem: str) -> str:
-        self.n += 1
-        return f"{stem}-{self.n}"
 
 
 # ---- scene views --------------------------------------------------------------------------
@@ -103,16 +66,6 @@ class CloudPoints:
     xyz_N3: np.ndarray
     rgb_N3: np.ndarray
     frames: tuple[str, ...]
-
-
-def axis_limits(values: np.ndarray, pad: float = 0.12) -> tuple[float, float]:
-    """An axis range over the finite values, padded by ``pad`` of their span (at least 0.5)."""
-    v = values[np.isfinite(values)]
-    if len(v) == 0:
-        return (-1.0, 1.0)
-    lo, hi = float(v.min()), float(v.max())
-    span = max(hi - lo, 0.5)
-    return lo - pad * span, hi + pad * span
 
 
 def scene_views(
@@ -211,6 +164,37 @@ def scene_views(
         chart.colour_bar(low, high)
         out.append(chart.render(f"view-{key}"))
     return out
+
+
+def views_panel(
+    report: Report,
+    threshold: Threshold,
+    ids: FigureIds,
+    points: Mapping[str, CloudPoints] | None = None,
+) -> str:
+    """Per scene and run (the first run open, others folded): its two views and a note
+    on how to read them."""
+    parts = []
+    for gt in report.ground_truth:
+        cloud = (points or {}).get(gt.scene)
+        for i, run in enumerate(report.runs):
+            figs = "".join(scene_views(gt, run, threshold, ids, cloud))
+            open_attr = " open" if i == 0 else ""
+            cloud_note = (
+                f" Point cloud: the final poses' inliers of {len(cloud.frames)} test frames "
+                f"({len(cloud.xyz_N3)} points shown)."
+                if cloud is not None
+                else ""
+            )
+            parts.append(
+                f"<details{open_attr}><summary>{escape(gt.scene)}: {escape(run.label)}</summary>"
+                f'<p class="note">Grey: training cameras. Hollow: true centres of the '
+                f"{escape(gt.split or 'test')} frames; filled: estimated centres, joined to the "
+                "true ones by lines coloured by error (green: a quarter of the threshold, yellow: "
+                f"on it, red: 4x it); crosses: not localized.{escape(cloud_note)}</p>"
+                f'<div class="figs">{figs}</div></details>'
+            )
+    return "".join(parts)
 
 
 # ---- a model's point cloud ------------------------------------------------------------

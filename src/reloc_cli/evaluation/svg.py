@@ -4,7 +4,8 @@ The HTML report draws its figures itself, as SVG text, so that it needs no
 optional package (matplotlib stays the ``plot`` extra) and stays one small
 file whose figures a browser scales crisply. A Chart maps data to pixels
 (optionally log-scaled in y, or with equal scales in x and y for scene views),
-clips marks to its plot area and draws axes, ticks, labels and a legend.
+clips marks to its plot area and draws axes, ticks, labels and a legend;
+FigureIds gives each chart of a page its unique id, axis_limits a padded range.
 """
 
 from __future__ import annotations
@@ -73,6 +74,27 @@ def gradient_defs(gradient_id: str) -> str:
         f'<stop offset="{p:g}" stop-color="{error_colour(p)}"/>' for p, _ in ERROR_COLOURS
     )
     return f'<linearGradient id="{gradient_id}">{stops}</linearGradient>'
+
+
+class FigureIds:
+    """Unique element ids within one page: ``ids("view-top")`` -> "view-top-1", then -2, ..."""
+
+    def __init__(self) -> None:
+        self.n = 0
+
+    def __call__(self, stem: str) -> str:
+        self.n += 1
+        return f"{stem}-{self.n}"
+
+
+def axis_limits(values: np.ndarray, pad: float = 0.12) -> tuple[float, float]:
+    """An axis range over the finite values, padded by ``pad`` of their span (at least 0.5)."""
+    v = values[np.isfinite(values)]
+    if len(v) == 0:
+        return (-1.0, 1.0)
+    lo, hi = float(v.min()), float(v.max())
+    span = max(hi - lo, 0.5)
+    return lo - pad * span, hi + pad * span
 
 
 @dataclass
