@@ -29,7 +29,7 @@ def test_compare_losses_writes_a_results_page(tmp_path: Path) -> None:
     cmd += ["--losses", "ang,ang+multi", "--precision", "fp32", "--quiet", "--seeds", "0,1"]
     subprocess.run(cmd, check=True, capture_output=True, text=True, timeout=300)
     page = (out / "results.md").read_text()
-    assert "| Scene | ang | ang failed | ang+multi | ang+multi failed |" in page
+    assert "| Scene | ang | ang not localized | ang+multi | ang+multi not localized |" in page
     assert "| Complete |" in page and "3 iterations each" in page
     assert "(but precision fp32)" in page
     assert "Median scene-coordinate error of the test frames" in page

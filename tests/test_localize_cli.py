@@ -63,7 +63,7 @@ def test_success_prints_summary(tmp_path, run_dir):
         loaders=stand_in,
     )  # fmt: skip
     assert result.exit_code == 0, result.output
-    assert "median solver ms" in result.stdout and "solved" in result.stdout
+    assert "median solver ms" in result.stdout and "not localized" in result.stdout
 
 
 def test_real_checkpoint(tmp_path):

@@ -445,7 +445,7 @@ def test_markdown_table_shape(report):
     assert len(table) == 2 + 3  # header, separator, alpha, beta, Complete
     widths = {len(line.strip("|").split("|")) for line in table}
     assert widths == {5}  # Scene, runA, two extra thresholds, failed
-    assert table[0] == "| Scene | runA | runA 2cm, 2° | runA 10cm, 10° | runA failed |"
+    assert table[0] == "| Scene | runA | runA 2cm, 2° | runA 10cm, 10° | runA not localized |"
     assert table[1] == "|:---|---:|---:|---:|---:|"
     assert table[4] == "| Complete | 42.9% (3cm, 4.0°) | 28.6% | 71.4% | 2 (1 missing) / 7 |"
     assert "- runA: beta: 1 of 3 test frames missing" in text

@@ -26,11 +26,12 @@ from reloc_cli.evaluation import build_report
 from reloc_cli.evaluation.curves import training_curves, write_training_curves
 from reloc_cli.evaluation.html import render_html
 from reloc_cli.evaluation.html_status import (
-    STATUS_FAILED,
     STATUS_NOT_LOCALIZED,
-    STATUS_OK,
+    STATUS_OUTSIDE,
+    STATUS_WITHIN,
     error_ratio,
     frame_status,
+    status_text,
 )
 from reloc_cli.evaluation.html_views import view_basis
 from reloc_cli.evaluation.report import ReportConfig
@@ -137,9 +138,14 @@ def test_frame_status_and_ratio() -> None:
     far = FrameError("s", "b", 0.2, 1.0, False)
     lost = FrameError("s", "c", math.inf, math.inf, True, "too-few-inliers")
     assert [frame_status(e, T) for e in (ok, far, lost)] == [
-        STATUS_OK,
-        STATUS_FAILED,
+        STATUS_WITHIN,
+        STATUS_OUTSIDE,
         STATUS_NOT_LOCALIZED,
+    ]
+    assert [status_text(e, T) for e in (ok, far, lost)] == [
+        "within 5cm, 5°",
+        "outside 5cm, 5°",
+        "not localized (too-few-inliers)",
     ]
     assert error_ratio(ok, T) == pytest.approx(0.2) and error_ratio(far, T) == pytest.approx(4)
     assert math.isinf(error_ratio(lost, T))

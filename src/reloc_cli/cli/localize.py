@@ -31,7 +31,7 @@ Examples: reloc localize --scene scene.h5 --split test --model run/ --out poses.
 
 def render_summary(summary: LocalizeSummary) -> Table:
     table = Table(title="reloc localize", show_edge=False)
-    for col in ("images", "solved", "failed", "median network ms", "median solver ms"):
+    for col in ("images", "localized", "not localized", "median network ms", "median solver ms"):
         table.add_column(col, justify="right")
     table.add_row(
         str(summary.num_images),

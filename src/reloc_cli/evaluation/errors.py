@@ -23,6 +23,10 @@ from reloc_cli.localization.pose_file import PoseRecord
 MISSING = "missing"
 """The reason of a ground-truth frame that the run does not list."""
 
+NOT_LOCALIZED = "not localized"
+"""What the report calls a ``failed`` frame: no pose (the pose file's ``failed`` status,
+or missing from the run); a frame with a pose is within or outside a threshold."""
+
 
 @dataclass(frozen=True)
 class FrameError:

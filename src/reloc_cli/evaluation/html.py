@@ -57,13 +57,13 @@ table.frames th[aria-sort=ascending]::after { content: " ▲"; }
 table.frames th[aria-sort=descending]::after { content: " ▼"; }
 table.frames td:nth-child(2) { text-align: left; }
 table.frames td:last-child, table.frames th:last-child { text-align: left; }
-tr.failed td:last-child { color: #b35806; } tr.not-localized td:last-child { color: #b2182b; }
+tr.outside td:last-child { color: #b35806; } tr.not-localized td:last-child { color: #b2182b; }
 .figs { display: flex; flex-wrap: wrap; gap: 10px; }
 .figs svg { max-width: 100%; height: auto; }
 .thumbs { display: flex; flex-wrap: wrap; gap: 10px; }
 figure.thumb { margin: 0; width: 200px; font-size: 12px; }
 figure.thumb img { width: 200px; display: block; border: 3px solid #ccc; }
-figure.thumb.failed img { border-color: #f1a340; } figure.thumb.not-localized img { border-color: #d6604d; }
+figure.thumb.outside img { border-color: #f1a340; } figure.thumb.not-localized img { border-color: #d6604d; }
 .noimage { width: 194px; height: 100px; border: 3px dashed #ccc; color: #999; display: flex;
   align-items: center; justify-content: center; }
 .tablewrap { max-height: 480px; overflow: auto; display: inline-block; }

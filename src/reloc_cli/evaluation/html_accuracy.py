@@ -8,6 +8,7 @@ from html import escape
 
 import numpy as np
 
+from reloc_cli.evaluation.errors import NOT_LOCALIZED
 from reloc_cli.evaluation.html_table import td
 from reloc_cli.evaluation.plots import X_RANGE_FACTOR, cumulative_share
 from reloc_cli.evaluation.render import cell, failed_cell, in_map_units, map_units_cell, notes
@@ -20,7 +21,7 @@ def accuracy_table(report: Report) -> str:
     for run in report.runs:
         th.append(f"<th>{escape(run.label)}</th>")
         th += [f"<th>{escape(run.label)} {escape(t.display)}</th>" for t in report.thresholds[1:]]
-        th.append(f"<th>{escape(run.label)} failed</th>")
+        th.append(f"<th>{escape(run.label)} {NOT_LOCALIZED}</th>")
     rows = []
     for scene in [*report.scenes, None]:
         name = scene if scene is not None else "Complete"

@@ -13,11 +13,12 @@ from typing import Any
 import cv2
 
 from reloc_cli.evaluation.html_status import (
-    STATUS_FAILED,
     STATUS_NOT_LOCALIZED,
-    STATUS_OK,
+    STATUS_OUTSIDE,
+    STATUS_WITHIN,
     error_ratio,
     frame_status,
+    status_text,
 )
 from reloc_cli.evaluation.html_table import td
 from reloc_cli.evaluation.report import Report, RunReport
@@ -68,16 +69,10 @@ def _frame_facts(run: RunReport, gts: Sequence[GroundTruth], threshold: Threshol
                 "inliers": inliers,
                 "inlier_ratio": ratio,
                 "image": images.get((e.scene, e.name)),
+                "text": status_text(e, threshold),
             }
         )
     return facts
-
-
-def _status_text(fact: dict) -> str:
-    e = fact["error"]
-    if fact["status"] == STATUS_NOT_LOCALIZED:
-        return f"not localized ({e.reason})" if e.reason else "not localized"
-    return fact["status"]
 
 
 def worst_frames(facts: list[dict], count: int) -> str:
@@ -91,10 +86,12 @@ def worst_frames(facts: list[dict], count: int) -> str:
             if b64
             else '<div class="noimage">no image</div>'
         )
-        err = "" if e.failed else f"{100 * e.t_err_m:.1f} cm, {e.r_err_deg:.2f}°"
+        text = (
+            f["text"] if e.failed else f"{f['text']}: {100 * e.t_err_m:.1f} cm, {e.r_err_deg:.2f}°"
+        )
         cards.append(
             f'<figure class="thumb {f["status"].replace(" ", "-")}">{img}<figcaption>'
-            f"<b>{escape(e.name)}</b><br>{escape(_status_text(f))} {escape(err)}</figcaption></figure>"
+            f"<b>{escape(e.name)}</b><br>{escape(text)}</figcaption></figure>"
         )
     return f'<div class="thumbs">{"".join(cards)}</div>'
 
@@ -122,7 +119,7 @@ def frame_table(facts: list[dict], label: str) -> str:
             + td(r, e.r_err_deg)
             + td("–" if inl is None else str(inl), -1 if inl is None else inl)
             + td("–" if ratio is None else f"{100 * ratio:.0f}%", -1 if ratio is None else ratio)
-            + td(_status_text(f), f["status"])
+            + td(f["text"], f["status"])
             + "</tr>"
         )
     return (
@@ -138,14 +135,17 @@ def frames_panel(report: Report, threshold: Threshold, worst: int = WORST_FRAMES
     for i, run in enumerate(report.runs):
         facts = _frame_facts(run, report.ground_truth, threshold)
         open_attr = " open" if i == 0 else ""
-        counts = {s: sum(f["status"] == s for f in facts) for s in (STATUS_OK, STATUS_FAILED, STATUS_NOT_LOCALIZED)}  # fmt: skip
+        statuses = (STATUS_WITHIN, STATUS_OUTSIDE, STATUS_NOT_LOCALIZED)
+        n = {s: sum(f["status"] == s for f in facts) for s in statuses}
+        thr = escape(threshold.display)
         parts.append(
-            f"<details{open_attr}><summary>{escape(run.label)}: {counts[STATUS_OK]} ok, "
-            f"{counts[STATUS_FAILED]} failed, {counts[STATUS_NOT_LOCALIZED]} not localized"
-            f"</summary><h3>Worst {min(worst, len(facts))} frames</h3>"
+            f"<details{open_attr}><summary>{escape(run.label)}: {n[STATUS_WITHIN]} {STATUS_WITHIN} "
+            f"{thr}; {n[STATUS_OUTSIDE]} {STATUS_OUTSIDE} it; {n[STATUS_NOT_LOCALIZED]} "
+            f"{STATUS_NOT_LOCALIZED}</summary><h3>Worst {min(worst, len(facts))} frames</h3>"
             f"{worst_frames(facts, worst)}<h3>All frames</h3>"
-            '<p class="note">Click a column to sort. ok: within '
-            f"{escape(threshold.display)}; failed: a pose outside it; not localized: no pose. "
+            f'<p class="note">Click a column to sort. Status: {STATUS_WITHIN} or {STATUS_OUTSIDE} '
+            f"{thr} (a pose), or {STATUS_NOT_LOCALIZED} (no pose; in brackets the solver's "
+            "reason, or missing when the run does not list the frame). "
             "Inlier ratio: inliers of the final pose over the network's finite predictions.</p>"
             f'<div class="tablewrap">{frame_table(facts, run.label)}</div></details>'
         )

@@ -1,8 +1,9 @@
-"""A frame's status against the HTML report's threshold, its error ratio and colour.
+"""A frame's status against the HTML report's threshold, its words, error ratio and colour.
 
-A frame is ok (within the threshold), failed (a pose outside it) or not localized
-(no pose); its colour follows max(t / t_threshold, r / r_threshold) on a log
-scale. The frames panel (``evaluation.html_frames``) counts and lists the
+A frame is within the threshold (a pose, both errors below it), outside it (a
+pose, not within) or not localized (no pose: the pose file's ``failed`` status,
+or missing from the run); its colour follows max(t / t_threshold, r / r_threshold)
+on a log scale. The frames panel (``evaluation.html_frames``) counts and lists the
 statuses; the scene views (``evaluation.html_views``) colour by the ratio.
 """
 
@@ -10,20 +11,28 @@ from __future__ import annotations
 
 import math
 
-from reloc_cli.evaluation.errors import FrameError
+from reloc_cli.evaluation.errors import NOT_LOCALIZED, FrameError
 from reloc_cli.evaluation.summary import Threshold
 from reloc_cli.evaluation.svg import error_colour
 
-STATUS_OK, STATUS_FAILED, STATUS_NOT_LOCALIZED = "ok", "failed", "not localized"
+STATUS_WITHIN, STATUS_OUTSIDE, STATUS_NOT_LOCALIZED = "within", "outside", NOT_LOCALIZED
 
 
 def frame_status(e: FrameError, threshold: Threshold) -> str:
-    """ok: within the threshold; failed: a pose outside it; not localized: no pose."""
+    """within: both errors below the threshold; outside: a pose, not within; not localized: no pose."""
     if e.failed:
         return STATUS_NOT_LOCALIZED
     if e.t_err_m < threshold.t_m and e.r_err_deg < threshold.r_deg:
-        return STATUS_OK
-    return STATUS_FAILED
+        return STATUS_WITHIN
+    return STATUS_OUTSIDE
+
+
+def status_text(e: FrameError, threshold: Threshold) -> str:
+    """``within 5cm, 5°``, ``outside 5cm, 5°`` or ``not localized (<reason>)``."""
+    status = frame_status(e, threshold)
+    if status == STATUS_NOT_LOCALIZED:
+        return f"{status} ({e.reason})" if e.reason else status
+    return f"{status} {threshold.display}"
 
 
 def error_ratio(e: FrameError, threshold: Threshold) -> float:

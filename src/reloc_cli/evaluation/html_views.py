@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from reloc_cli.evaluation.html_status import error_ratio, ratio_colour
+from reloc_cli.evaluation.html_status import error_ratio, ratio_colour, status_text
 from reloc_cli.evaluation.report import Report, RunReport
 from reloc_cli.evaluation.runs import GroundTruth
 from reloc_cli.evaluation.summary import Threshold
@@ -108,7 +108,7 @@ def scene_views(
     ratios = [error_ratio(e, threshold) for e in errors]
     colours = [ratio_colour(r) for r in ratios]
     tips = [
-        f"{e.name}: not localized ({e.reason})"
+        f"{e.name}: {status_text(e, threshold)}"
         if e.failed
         else f"{e.name}: {100 * e.t_err_m:.1f} cm, {e.r_err_deg:.2f}°"
         for e in errors

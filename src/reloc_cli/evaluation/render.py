@@ -4,9 +4,10 @@
 Table and markdown cells follow the paper's Table 1: ``95.1% (2cm, 0.6°)`` is
 the share of frames within 5cm/5° with the median translation error (whole
 centimetres, one decimal under 1 cm; metres from 10 m on, e.g. 155.6m, so a
-failed run reads as one) and median rotation error (one decimal).
-csv and json carry the unrounded numbers; an infinite median (more than half
-the frames failed) is ``inf`` in csv and ``null`` in json.
+run far off reads as one) and median rotation error (one decimal); the last
+column counts the frames not localized.
+csv and json carry the unrounded numbers (``failed``: the frames not localized); an
+infinite median (half the frames or more not localized) is ``inf`` in csv and ``null`` in json.
 
 A scene in arbitrary map units (``Report.arbitrary_units``: mapped without a
 scale) shows ``— (0.021 u, 0.8°)``: the median errors in map units and degrees,
@@ -23,6 +24,7 @@ import math
 from typing import Any
 
 from reloc_cli.errors import ConfigError
+from reloc_cli.evaluation.errors import NOT_LOCALIZED
 from reloc_cli.evaluation.report import Report
 from reloc_cli.evaluation.summary import SceneStats
 
@@ -74,6 +76,7 @@ def units_warning(report: Report) -> str | None:
 
 
 def failed_cell(stats: SceneStats) -> str:
+    """``2 (1 missing)``: the frames not localized, those the run does not list among them."""
     return f"{stats.failed} ({stats.missing} missing)" if stats.missing else str(stats.failed)
 
 
@@ -83,7 +86,7 @@ def table_cells(report: Report) -> tuple[list[str], list[list[str]]]:
     for run in report.runs:
         header.append(run.label)
         header += [f"{run.label} {t.display}" for t in report.thresholds[1:]]
-        header.append(f"{run.label} failed")
+        header.append(f"{run.label} {NOT_LOCALIZED}")
     rows = []
     for scene in [*report.scenes, None]:
         row = [scene if scene is not None else "Complete"]

@@ -7,7 +7,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from reloc_cli.errors import ConfigError, InputError
-from reloc_cli.evaluation.errors import FrameError, check_unique, frame_errors, line_of
+from reloc_cli.evaluation.errors import (
+    NOT_LOCALIZED,
+    FrameError,
+    check_unique,
+    frame_errors,
+    line_of,
+)
 from reloc_cli.evaluation.runs import (
     GroundTruth,
     PoseSource,
@@ -161,7 +167,7 @@ def _score_run(sources: list[PoseSource], gts: list[GroundTruth], config: Report
         if src is None:
             records: list[PoseRecord] = []
             notes.append(
-                f"{gt.scene}: no pose file; its {len(gt.cam_from_world)} {split}frames count as failed"
+                f"{gt.scene}: no pose file; its {len(gt.cam_from_world)} {split}frames count as {NOT_LOCALIZED}"
             )
         else:
             if gt.split is not None:
@@ -181,7 +187,7 @@ def _score_run(sources: list[PoseSource], gts: list[GroundTruth], config: Report
         if src is not None and missing:
             notes.append(
                 f"{gt.scene}: {missing} of {len(scene_errors)} {split}frames missing from "
-                f"{src.path}, counted as failed"
+                f"{src.path}, counted as {NOT_LOCALIZED}"
             )
         errors += scene_errors
     return scored
