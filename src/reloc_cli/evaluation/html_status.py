@@ -19,7 +19,8 @@ STATUS_WITHIN, STATUS_OUTSIDE, STATUS_NOT_LOCALIZED = "within", "outside", NOT_L
 
 
 def frame_status(e: FrameError, threshold: Threshold) -> str:
-    """within: both errors below the threshold; outside: a pose, not within; not localized: no pose."""
+    """within: both errors below the threshold; outside: a pose, not within;
+    not localized: no pose."""
     if e.failed:
         return STATUS_NOT_LOCALIZED
     if e.t_err_m < threshold.t_m and e.r_err_deg < threshold.r_deg:

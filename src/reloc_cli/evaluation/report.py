@@ -167,7 +167,8 @@ def _score_run(sources: list[PoseSource], gts: list[GroundTruth], config: Report
         if src is None:
             records: list[PoseRecord] = []
             notes.append(
-                f"{gt.scene}: no pose file; its {len(gt.cam_from_world)} {split}frames count as {NOT_LOCALIZED}"
+                f"{gt.scene}: no pose file; its {len(gt.cam_from_world)} {split}frames "
+                f"count as {NOT_LOCALIZED}"
             )
         else:
             if gt.split is not None:
