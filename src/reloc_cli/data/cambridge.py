@@ -35,7 +35,7 @@ from reloc_cli.geometry import invert_rigid, scale_intrinsics
 if TYPE_CHECKING:
     from pathlib import Path
 
-    from reloc_cli.data.read import ReaderOptions
+    from reloc_cli.data.options import ReaderOptions
 
 SPLIT_FILES: dict[Split, str] = {"train": "dataset_train.txt", "test": "dataset_test.txt"}
 NVM_FILE = "reconstruction.nvm"

@@ -32,7 +32,7 @@ from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.geometry import invert_rigid
 
 if TYPE_CHECKING:
-    from reloc_cli.data.read import ReaderOptions
+    from reloc_cli.data.options import ReaderOptions
 
 SPLIT_FILE = "test_images.txt"
 """At the dataset root: test image names, one per line; read when no split_file is given."""

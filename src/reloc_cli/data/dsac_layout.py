@@ -36,7 +36,7 @@ from reloc_cli.data.frame import Frame, Split
 from reloc_cli.errors import InputError
 
 if TYPE_CHECKING:
-    from reloc_cli.data.read import ReaderOptions
+    from reloc_cli.data.options import ReaderOptions
 
 SPLITS: tuple[Split, ...] = ("train", "test")
 _SEQ_PREFIX = re.compile(r"^(seq-?\d+)[-_]", re.IGNORECASE)

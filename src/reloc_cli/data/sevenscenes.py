@@ -35,7 +35,7 @@ from reloc_cli.errors import InputError
 from reloc_cli.geometry import scale_intrinsics
 
 if TYPE_CHECKING:
-    from reloc_cli.data.read import ReaderOptions
+    from reloc_cli.data.options import ReaderOptions
 
 DEFAULT_FOCAL = 525.0
 DEFAULT_PRINCIPAL_POINT = (320.0, 240.0)
