@@ -15,7 +15,7 @@ from reloc_cli.progress import ProgressSink
 from reloc_cli.stage_cache import StageCache
 
 if TYPE_CHECKING:
-    from reloc_cli.mapping.pipeline import MapConfig
+    from reloc_cli.mapping.config import MapConfig
 
 STAGES = ("frames", "features", "matching", "mapping", "undistort", "write")
 STAGE_LABELS = {"scan": "scan video"}

@@ -23,7 +23,7 @@ from reloc_cli.mapping.sfm_stages import pycolmap_version
 from reloc_cli.mapping.split import block_test_positions
 
 if TYPE_CHECKING:
-    from reloc_cli.mapping.pipeline import MapConfig
+    from reloc_cli.mapping.config import MapConfig
 
 
 def _centres(reconstruction) -> dict[str, np.ndarray]:
