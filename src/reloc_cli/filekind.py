@@ -4,6 +4,10 @@
 binary or not UTF-8, raises one InputError that says so and, where it can
 tell, what the file is instead ("not a pose file: an HDF5 file (a scene file?
 pass it with --scene)").
+
+A reloc scene file is told from other HDF5 files by its root attribute
+``SCENE_MAGIC_ATTR`` = ``SCENE_MAGIC`` (``is_scene_file``); ``scene/schema.py``
+takes the two names from here.
 """
 
 from __future__ import annotations
@@ -11,7 +15,13 @@ from __future__ import annotations
 import zipfile
 from pathlib import Path
 
+import h5py
+
 from reloc_cli.errors import InputError
+
+SCENE_MAGIC = "reloc-scene"
+"""Value of a scene file's root attribute ``magic``: tells our files from any other HDF5 file."""
+SCENE_MAGIC_ATTR = "magic"
 
 HDF5_SIGNATURE = b"\x89HDF\r\n\x1a\n"
 
@@ -49,7 +59,7 @@ def describe(path: Path) -> str:
     except OSError as exc:
         return f"unreadable ({(exc.strerror or str(exc)).lower()})"
     kind = binary_kind(head)
-    if kind == "an HDF5 file" and _is_scene(path):
+    if kind == "an HDF5 file" and is_scene_file(path):
         return "a reloc scene file"
     if kind == "a zip archive" and _is_torch_archive(path):
         return "a torch checkpoint"
@@ -60,10 +70,19 @@ def describe(path: Path) -> str:
     return "a text file"
 
 
-def _is_scene(path: Path) -> bool:
-    from reloc_cli.scene.io import is_scene_file
-
-    return is_scene_file(path)
+def is_scene_file(path: str | Path) -> bool:
+    """Whether ``path`` is an HDF5 file with the reloc scene magic (any schema version)."""
+    path = Path(path)
+    try:
+        if not (path.is_file() and h5py.is_hdf5(path)):
+            return False
+        with h5py.File(path, "r") as h5:
+            magic = h5.attrs.get(SCENE_MAGIC_ATTR)
+    except (OSError, RuntimeError, ValueError, TypeError):
+        return False
+    if isinstance(magic, bytes):
+        magic = magic.decode("utf-8", "replace")
+    return magic == SCENE_MAGIC
 
 
 def _is_torch_archive(path: Path) -> bool:

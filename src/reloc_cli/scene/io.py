@@ -289,21 +289,6 @@ def _dense_from(h5: h5py.File, num_frames: int, path: Path) -> DenseDepth:
     return DenseDepth(frames, depth, K, scale)
 
 
-def is_scene_file(path: str | Path) -> bool:
-    """Whether ``path`` is an HDF5 file with the reloc scene magic (any schema version)."""
-    path = Path(path)
-    try:
-        if not (path.is_file() and h5py.is_hdf5(path)):
-            return False
-        with h5py.File(path, "r") as h5:
-            magic = h5.attrs.get(S.ATTR_MAGIC)
-    except (OSError, RuntimeError, ValueError, TypeError):
-        return False
-    if isinstance(magic, bytes):
-        magic = magic.decode("utf-8", "replace")
-    return magic == S.MAGIC
-
-
 def load_scene(path: str | Path, root: str | Path | None = None) -> SceneData:
     """Read a scene file written by ``save_scene``.
 

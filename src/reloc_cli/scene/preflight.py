@@ -23,6 +23,7 @@ from reloc_cli.atomic import remove_stale_temporaries
 from reloc_cli.data.frame import Frame
 from reloc_cli.data.imagecheck import verify_image
 from reloc_cli.errors import InputError, OutputError
+from reloc_cli.filekind import is_scene_file
 from reloc_cli.outputs import check_output_file, is_within, probe_folder
 
 WORKDIR_MARKER = "fingerprint.json"
@@ -38,8 +39,6 @@ def check_scene_output(
     overwrite: bool,
 ) -> None:
     """The checks on ``--out`` listed in the module docstring; removes stale temporaries."""
-    from reloc_cli.scene.io import is_scene_file
-
     check_output_file(
         Path(out),
         "--out",

@@ -7,8 +7,11 @@ reader may ignore keep the version.
 
 from __future__ import annotations
 
-MAGIC = "reloc-scene"
-"""Value of the root attribute ``magic``: tells our files from any other HDF5 file."""
+from reloc_cli.filekind import SCENE_MAGIC, SCENE_MAGIC_ATTR
+
+MAGIC = SCENE_MAGIC
+"""Value of the root attribute ``magic``: tells our files from any other HDF5 file
+(defined in ``filekind``, which tells a scene file from other files)."""
 
 SCHEMA_VERSION = 2
 """Value of the root attribute ``schema_version`` written by this code.
@@ -27,7 +30,7 @@ LIBVER = ("v110", "latest")
 """h5py ``libver`` of written files: the lowest HDF5 whose metadata has checksums."""
 
 # Root attributes.
-ATTR_MAGIC = "magic"
+ATTR_MAGIC = SCENE_MAGIC_ATTR
 ATTR_VERSION = "schema_version"
 ATTR_NAME = "name"
 ATTR_ROOT = "root"
