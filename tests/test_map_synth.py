@@ -30,8 +30,7 @@ import numpy as np
 import pytest
 
 from reloc_cli.data.read import read_dataset
-from reloc_cli.mapping.camera import undistort_rgb
-from reloc_cli.mapping.dataset import map_cameras
+from reloc_cli.mapping.camera import map_cameras, undistort_rgb
 from reloc_cli.mapping.frame import compare_poses
 from reloc_cli.mapping.pipeline import MapConfig, map_scene
 from reloc_cli.mapping.select import SelectionOptions

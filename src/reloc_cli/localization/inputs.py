@@ -152,8 +152,7 @@ def scene_images(scene_path: Path, split: str) -> tuple[list[QueryImage], str]:
 
 def _map_camera_images(patterns: list[str] | tuple[str, ...], dataset: Path) -> list[QueryImage]:
     """Loose images taken with a map's camera: K and size of their undistorted version."""
-    from reloc_cli.mapping.camera import camera_for_size
-    from reloc_cli.mapping.dataset import map_cameras
+    from reloc_cli.mapping.camera import camera_for_size, map_cameras
 
     cameras = map_cameras(dataset)
     paths = expand_image_paths(patterns)

@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from reloc_cli.data.map_dataset import MAP_FILE, read_map_file
 from reloc_cli.errors import ConfigError, InputError
 
 CAMERA_MODELS = (
@@ -164,3 +165,12 @@ def camera_for_size(cameras: list[MapCamera], width: int, height: int, path: Pat
         "--camera cannot tell which one took this image; pass --K instead",
         path,
     )
+
+
+def map_cameras(dataset: Path) -> list[MapCamera]:
+    """The cameras a `reloc map` dataset saved in its ``map.json``."""
+    meta = read_map_file(dataset)
+    try:
+        return [MapCamera.from_dict(d) for d in meta["cameras"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{MAP_FILE} has no valid cameras ({exc})", Path(dataset)) from None

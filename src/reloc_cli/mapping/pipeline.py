@@ -32,9 +32,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from reloc_cli.data import map_dataset as D
 from reloc_cli.data.colmap_model import SPLIT_FILE
 from reloc_cli.errors import ConfigError, InputError
-from reloc_cli.mapping import dataset as D
 from reloc_cli.mapping import sfm
 from reloc_cli.mapping.camera import CAMERA_MODELS
 from reloc_cli.mapping.config import MapConfig

@@ -9,8 +9,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from reloc_cli.data import map_dataset as D
 from reloc_cli.errors import RelocError
-from reloc_cli.mapping import dataset as D
 from reloc_cli.progress import ProgressSink
 from reloc_cli.stage_cache import StageCache
 

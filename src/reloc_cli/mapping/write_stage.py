@@ -14,8 +14,8 @@ import numpy as np
 
 from reloc_cli import __version__
 from reloc_cli.atomic import write_text_atomic
+from reloc_cli.data import map_dataset as D
 from reloc_cli.data.colmap_model import SPLIT_FILE
-from reloc_cli.mapping import dataset as D
 from reloc_cli.mapping import frame as F
 from reloc_cli.mapping.camera import MapCamera, pinhole_of, undistort_options
 from reloc_cli.mapping.run_state import KeptFrame, MapRun

@@ -18,6 +18,7 @@ import numpy as np
 
 from reloc_cli import __version__
 from reloc_cli.data.frame import Frame
+from reloc_cli.data.map_dataset import UNITS_ARBITRARY, dataset_units
 from reloc_cli.data.read import FORMATS, ReaderOptions, detect_format, read_dataset
 from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.progress import SILENT, ProgressSink
@@ -223,8 +224,6 @@ def _dropped_message(stats: TrackStats, threshold: float) -> tuple[str, ...]:
 
 def _units(dataset: Path) -> tuple[str, tuple[str, ...]]:
     """'metres', or 'arbitrary' for a `reloc map` dataset mapped without a scale (with a note)."""
-    from reloc_cli.mapping.dataset import UNITS_ARBITRARY, dataset_units
-
     units = dataset_units(dataset)
     if units == UNITS_ARBITRARY:
         return units, (

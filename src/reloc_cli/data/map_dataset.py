@@ -12,7 +12,9 @@
     DATASET/map-work/               frames, COLMAP database and models of the stages
                                     (what a rerun resumes from; may be deleted after)
 
-``map.json`` is written last: a dataset without it is unfinished.
+``map.json`` is written last: a dataset without it is unfinished. ``mapping/``
+writes it; ``prepare`` (``dataset_units``) and ``localize --camera``
+(``mapping.camera.map_cameras``) read it.
 """
 
 from __future__ import annotations
@@ -22,7 +24,6 @@ from pathlib import Path
 from typing import Any
 
 from reloc_cli.errors import InputError
-from reloc_cli.mapping.camera import MapCamera
 
 MAP_FILE = "map.json"
 MAP_FORMAT = "reloc-map"
@@ -52,14 +53,6 @@ def read_map_file(dataset: Path) -> dict[str, Any]:
     if not isinstance(meta, dict) or meta.get("format") != MAP_FORMAT:
         raise InputError(f"not a `reloc map` summary (format is not {MAP_FORMAT!r})", path)
     return meta
-
-
-def map_cameras(dataset: Path) -> list[MapCamera]:
-    meta = read_map_file(dataset)
-    try:
-        return [MapCamera.from_dict(d) for d in meta["cameras"]]
-    except (KeyError, TypeError, ValueError) as exc:
-        raise InputError(f"{MAP_FILE} has no valid cameras ({exc})", Path(dataset)) from None
 
 
 def dataset_units(root: Path) -> str:
