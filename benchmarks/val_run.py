@@ -15,9 +15,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from reloc_cli.model.inference import InferenceModel
 from reloc_cli.scene.data import SceneData
 from reloc_cli.scene.io import load_scene
-from reloc_cli.training.checkpoint import InferenceModel, load_inference_model
+from reloc_cli.training.checkpoint import load_inference_model
 from reloc_cli.training.validation import validation_frames
 
 

@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from reloc_cli.geometry import invert_rigid, quat_wxyz_to_matrix, rigid, transform_points, unproject
-from reloc_cli.training.checkpoint import InferenceModel
+from reloc_cli.model.inference import InferenceModel
 
 MODEL_HEIGHT = 120  # the stand-in model's training height
 

@@ -19,9 +19,9 @@ from reloc_cli.data.read import read_dataset
 from reloc_cli.geometry import pose_errors, transform_points, unproject
 from reloc_cli.localization.localize import LocalizeConfig, localize
 from reloc_cli.localization.pose_file import read_pose_file
+from reloc_cli.model.inference import InferenceModel
 from reloc_cli.scene.data import SceneData
 from reloc_cli.scene.io import save_scene
-from reloc_cli.training.checkpoint import InferenceModel
 
 pytestmark = pytest.mark.sample_data
 MODEL_HEIGHT = 360  # native height: the width becomes 544, so sx != sy
@@ -50,7 +50,15 @@ def test_hololens_test_split(sample_data, tmp_path):
         net_in = network_input(load_rgb(f.image_path), MODEL_HEIGHT)
         assert net_in.shape[:2] == (360, 544)
         table[image_key(net_in)] = _depth_coordinates(f, net_in.shape[1], net_in.shape[0])
-    model = InferenceModel(LookupNet(table), "stand-in", MODEL_HEIGHT, 544, "cafe", "ang", 1, {})
+    model = InferenceModel(
+        LookupNet(table),
+        MODEL_HEIGHT,
+        arch="stand-in",
+        image_width=544,
+        scene_name="cafe",
+        loss_spec="ang",
+        iteration=1,
+    )
     (tmp_path / "run").mkdir()
     out = tmp_path / "poses.txt"
     summary = localize(

@@ -14,7 +14,7 @@ _LAZY = {
     "train": "reloc_cli.training.loop",
     "TrainResult": "reloc_cli.training.loop",
     "load_inference_model": "reloc_cli.training.checkpoint",
-    "InferenceModel": "reloc_cli.training.checkpoint",
+    "InferenceModel": "reloc_cli.model.inference",
 }
 
 __all__ = [

@@ -1,4 +1,5 @@
-"""Checkpoints of a run folder, and the loader `localize` uses.
+"""Checkpoints of a run folder, and the loader `localize` uses (``load_inference_model``:
+the file read here, the network built by ``model.inference.load_network``).
 
 The run folder's layout (``checkpoint.pt``, ``best.pt``, ``config.json``,
 ``metrics.jsonl``, snapshots) is ``training.run_folder.RunFolder``'s.
@@ -30,14 +31,14 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+import torch
+
 from reloc_cli.atomic import atomic_path
 from reloc_cli.errors import CheckpointError, OutputError
+from reloc_cli.model.inference import InferenceModel, load_network, state_mismatch
 from reloc_cli.training.run_folder import checkpoint_path
 
 if TYPE_CHECKING:
-    import torch
-
-    from reloc_cli.model.networks import CoordinateNet
     from reloc_cli.training.config import TrainConfig
 
 FORMAT = "reloc-checkpoint"
@@ -84,26 +85,6 @@ class RunMetadata:
         )
 
 
-@dataclass(frozen=True)
-class InferenceModel:
-    """A trained network ready for localize.
-
-    net: the CoordinateNet, eval mode, on the requested device; it maps RGB in
-        [0, 1] (B, 3, H, W) to world coordinates (B, 3, H/8, W/8), offset included.
-    image_height, image_width: the input size the net was trained at; localize
-        resizes query images to it (and scales K alike).
-    """
-
-    net: CoordinateNet
-    arch: str
-    image_height: int
-    image_width: int
-    scene_name: str
-    loss_spec: str
-    iteration: int
-    config: dict
-
-
 def save_checkpoint(
     path: Path,
     *,
@@ -122,8 +103,6 @@ def save_checkpoint(
     ``progress``: numbers a resumed run continues from (``train_seconds``, the best
     validation so far, ...). ``world_size``: processes of a data-parallel run.
     """
-    import torch
-
     payload = {
         "format": FORMAT,
         "version": VERSION,
@@ -151,8 +130,6 @@ def save_checkpoint(
 
 def read_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dict[str, Any]:
     """Load and validate a checkpoint with weights_only=True; CheckpointError if unusable."""
-    import torch
-
     file = checkpoint_path(path)
     if not file.is_file():
         raise CheckpointError("no checkpoint found (expected a run folder or a .pt file)", file)
@@ -185,8 +162,6 @@ def read_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
 
 
 def _tensors(obj: Any, prefix: str) -> Iterator[tuple[str, torch.Tensor]]:
-    import torch
-
     if isinstance(obj, torch.Tensor):
         yield prefix, obj
     elif isinstance(obj, dict):
@@ -212,36 +187,9 @@ def _check_finite(payload: dict[str, Any], file: Path) -> None:
 
 
 def mismatch_summary(net: torch.nn.Module, payload: dict[str, Any], exc: Exception) -> str:
-    """Why a state_dict does not fit ``net``, in one line (load_state_dict's own message
-    lists every key, several kB for a whole network)."""
-    state = payload.get("model")
-    if not isinstance(state, dict):
-        return "the checkpoint holds no weights"
-    expected = net.state_dict()
-    missing = [k for k in expected if k not in state]
-    unexpected = [k for k in state if k not in expected]
-    shapes = [
-        k
-        for k in expected
-        if k in state
-        and hasattr(state[k], "shape")
-        and tuple(state[k].shape) != tuple(expected[k].shape)
-    ]
-    parts = []
-    if shapes:
-        k = shapes[0]
-        parts.append(
-            f"{len(shapes)} of {len(expected)} tensors have another shape (e.g. {k}: "
-            f"{tuple(state[k].shape)} stored, {tuple(expected[k].shape)} expected)"
-        )
-    if missing:
-        parts.append(f"{len(missing)} missing (e.g. {missing[0]})")
-    if unexpected:
-        parts.append(f"{len(unexpected)} unexpected (e.g. {unexpected[0]})")
-    if not parts:
-        first = str(exc).strip().splitlines()
-        return first[0] if first else type(exc).__name__
-    return "; ".join(parts)
+    """Why a checkpoint's state_dict does not fit ``net``, in one line
+    (``model.inference.state_mismatch``)."""
+    return state_mismatch(net, payload.get("model"), exc)
 
 
 def stored_config(path: Path) -> TrainConfig:
@@ -258,29 +206,16 @@ def load_inference_model(path: Path, device: torch.device) -> InferenceModel:
     Raises CheckpointError when the file is missing, corrupt, of another version, or
     its weights do not fit the stored architecture.
     """
-    import torch
-
-    from reloc_cli.model.networks import ARCHS, build_network
-
     file = checkpoint_path(path)
     payload = read_checkpoint(file, map_location="cpu")
     meta = RunMetadata.from_dict(payload["meta"])
-    if meta.arch not in ARCHS:
-        raise CheckpointError(
-            f"unknown architecture {meta.arch!r} (this version knows {', '.join(ARCHS)})", file
-        )
-    net = build_network(meta.arch, output_offset_3=meta.output_offset)
-    try:
-        net.load_state_dict(payload["model"], strict=True)
-    except (RuntimeError, KeyError, TypeError) as exc:
-        raise CheckpointError(
-            f"weights do not fit arch {meta.arch!r}: {mismatch_summary(net, payload, exc)}", file
-        ) from exc
-    net.eval().to(device, memory_format=torch.channels_last)  # faster convolutions
+    device = torch.device(device)
+    net = load_network(meta.arch, meta.output_offset, payload["model"], device, file)
     return InferenceModel(
         net=net,
-        arch=meta.arch,
         image_height=meta.image_height,
+        device=device,
+        arch=meta.arch,
         image_width=meta.image_width,
         scene_name=meta.scene_name,
         loss_spec=meta.loss_spec,
