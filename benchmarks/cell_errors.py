@@ -22,7 +22,7 @@ from val_run import load_val_run, run_parser
 
 from reloc_cli.data.images import load_frame_rgb
 from reloc_cli.evaluation.scene_coords import true_cell_coordinates
-from reloc_cli.localization.localize import prepare_image
+from reloc_cli.model.inference import prepare_image
 from reloc_cli.training.sampler import FrameSampler, SamplerOptions
 
 

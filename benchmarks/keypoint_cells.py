@@ -22,8 +22,8 @@ from val_run import load_val_run, run_parser
 from reloc_cli.data.images import load_frame_rgb
 from reloc_cli.geometry import pose_errors
 from reloc_cli.grid import cell_centres_pixels_np
-from reloc_cli.localization.localize import prepare_image
 from reloc_cli.losses.multiview import sample_at_keypoints
+from reloc_cli.model.inference import prepare_image
 from reloc_cli.solver.base import SolverOptions, solve_pose
 
 

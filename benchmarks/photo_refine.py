@@ -25,8 +25,8 @@ from val_run import load_val_run, run_parser
 from reloc_cli.data.images import load_frame_rgb
 from reloc_cli.geometry import pose_errors
 from reloc_cli.grid import cell_centres_pixels_np
-from reloc_cli.localization.localize import prepare_image
 from reloc_cli.localization.photometric import PhotometricRefiner, RefineOptions
+from reloc_cli.model.inference import prepare_image
 from reloc_cli.scene.data import DenseDepth
 from reloc_cli.solver.base import SolverOptions, solve_pose
 

@@ -23,7 +23,7 @@ from val_run import load_val_run, run_parser
 
 from reloc_cli.data.images import load_frame_rgb
 from reloc_cli.grid import OUTPUT_STRIDE, cell_centres_pixels_np
-from reloc_cli.localization.localize import prepare_image
+from reloc_cli.model.inference import prepare_image
 from reloc_cli.solver.base import SolverOptions
 from reloc_cli.training.validation import solve_and_score
 

@@ -15,13 +15,9 @@ from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.geometry import invert_rigid, pose_errors, scale_intrinsics
 from reloc_cli.grid import cell_centres_pixels_np as cell_pixels
 from reloc_cli.localization.inputs import expand_image_paths, loose_images, parse_intrinsics
-from reloc_cli.localization.localize import (
-    LocalizeConfig,
-    localize,
-    prepare_image,
-    side_file_path,
-)
+from reloc_cli.localization.localize import LocalizeConfig, localize, side_file_path
 from reloc_cli.localization.pose_file import read_pose_file
+from reloc_cli.model.inference import prepare_image
 from reloc_cli.scene.data import SceneData
 from reloc_cli.scene.io import save_scene
 from reloc_cli.solver import SolverOptions

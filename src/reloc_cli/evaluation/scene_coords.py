@@ -7,20 +7,16 @@ the true surface points, for benchmarks and the results docs.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
+from dataclasses import replace
 
 import numpy as np
+import torch
 
 from reloc_cli.data.frame import Frame
 from reloc_cli.data.images import load_depth_m, load_frame_rgb
 from reloc_cli.geometry import transform_points, unproject
 from reloc_cli.grid import cell_centres_pixels_np
-from reloc_cli.localization.localize import prepare_image
-
-if TYPE_CHECKING:
-    import torch
-
-    from reloc_cli.training.checkpoint import InferenceModel
+from reloc_cli.model.inference import InferenceModel
 
 
 def true_cell_coordinates(frame: Frame, out_h: int, out_w: int, K_net_33: np.ndarray) -> np.ndarray:
@@ -46,19 +42,18 @@ def true_cell_coordinates(frame: Frame, out_h: int, out_w: int, K_net_33: np.nda
 
 
 def scene_coordinate_errors(
-    model: InferenceModel, frames: list[Frame], device: torch.device
+    model: InferenceModel, frames: list[Frame], device: torch.device | None = None
 ) -> np.ndarray:
-    """Per-frame median distance (metres) between predicted and true scene coordinates."""
-    import torch
+    """Per-frame median distance (metres) between predicted and true scene coordinates.
 
+    device: where the network input goes (default: the model's)."""
+    if device is not None:
+        model = replace(model, device=torch.device(device))
     medians = []
     for frame in frames:
-        rgb, K_net = prepare_image(load_frame_rgb(frame), frame.K, model.image_height)
-        batch = torch.from_numpy(rgb).permute(2, 0, 1)[None].float().div_(255.0).to(device)
-        with torch.inference_mode():
-            pred_3hw = model.net(batch)[0].double().cpu().numpy()
-        _, h, w = pred_3hw.shape
-        truth = true_cell_coordinates(frame, h, w, K_net)
-        err = np.linalg.norm(pred_3hw.reshape(3, -1).T - truth, axis=1)
+        pred = model.predict(load_frame_rgb(frame), frame.K)
+        _, h, w = pred.world_3hw.shape
+        truth = true_cell_coordinates(frame, h, w, pred.K_net)
+        err = np.linalg.norm(pred.xyz_N3 - truth, axis=1)
         medians.append(float(np.nanmedian(err)))
     return np.asarray(medians)

@@ -1,9 +1,10 @@
 """Predicted scene coordinates of chosen frames, with colours and the final pose's inliers.
 
-Each frame goes through ``localization.localize.predict_one``: the same model
-loading, resizing, network and solver (seeded by the frame's position in its
-split) as ``reloc localize``, so a frame's inliers are those of the pose that
-``localize`` writes for it. Output cell (r, c) stands for the 8x8 block of the
+Each frame goes through ``reloc localize``'s per-image step
+(``localization.step.localize_batch``): the same model loading, resizing and
+network (``model.inference``) and solver (seeded by the frame's position in its
+split), so a frame's inliers are those of the pose that ``localize`` writes for
+it. The photometric refinement is left out: it moves a pose, not its inliers. Output cell (r, c) stands for the 8x8 block of the
 network input at pixels (8c .. 8c + 7, 8r .. 8r + 7); its colour is that block's
 mean RGB.
 """
@@ -17,15 +18,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from reloc_cli.devices import resolve_device
 from reloc_cli.errors import ConfigError
 from reloc_cli.grid import OUTPUT_STRIDE as STRIDE
-from reloc_cli.localization.localize import (
+from reloc_cli.localization.inputs import scene_images
+from reloc_cli.localization.step import (
     ImageLoader,
-    LocalizeConfig,
-    ModelLoader,
+    default_image_loader,
     load_model,
-    predict_one,
+    localize_batch,
 )
+from reloc_cli.model.inference import ModelLoader
 from reloc_cli.progress import SILENT, ProgressSink
 from reloc_cli.solver.base import SolverOptions
 
@@ -36,7 +39,8 @@ class FramePoints:
 
     xyz_N3: float64 world coordinates (metres; NaN where the network gave none);
     rgb_N3: uint8 mean colour of each cell's 8x8 block; inlier_N: the final pose's
-    inliers (all False when the frame failed); cam_from_world: None when it failed.
+    inliers (all False when the frame failed); cam_from_world: the solver's pose
+    (``localize`` may refine it photometrically), None when it failed.
     """
 
     name: str
@@ -96,32 +100,23 @@ def predict_scene_points(
     progress: task ``predict``, one unit a frame.
     model_loader, image_loader: as given to ``localize`` (None: its defaults).
     """
-    from reloc_cli.devices import resolve_device
-    from reloc_cli.localization.inputs import scene_images
-
     queries, _ = scene_images(Path(scene), split)
     indices = select_frames([q.name for q in queries], frames, every)
-    config = LocalizeConfig(
-        model=Path(model),
-        out=Path("unused.txt"),
-        scene=Path(scene),
-        split=split,
-        solver=solver,
-        solver_options=solver_options or SolverOptions(),
-        device=device,
-        seed=seed,
-    )
     torch_device = resolve_device(device)
     net = load_model(Path(model), torch_device, model_loader)
+    load_image = image_loader or default_image_loader
+    options = solver_options or SolverOptions()
     out = []
     progress.start("predict", len(indices))
     for i in indices:
-        pred = predict_one(net, queries[i], i, config, torch_device, image_loader)
+        ((pred, res),) = localize_batch(
+            net, [queries[i]], [i], load_image, solver=solver, options=options, seed=seed
+        )
         _, h, w = pred.world_3hw.shape
-        xyz = pred.world_3hw.reshape(3, -1).T.copy()
-        mask = pred.result.inlier_mask
+        xyz = pred.xyz_N3.copy()
+        mask = res.inlier_mask
         inliers = np.zeros(h * w, bool) if mask is None else np.asarray(mask, bool).copy()
-        rec = pred.result.record
+        rec = res.record
         out.append(
             FramePoints(
                 name=queries[i].name,

@@ -4,7 +4,7 @@ The pose file and its side file may be none of the command's inputs (the scene
 file, the checkpoint, a query image), ``--overwrite`` or not; their folder must
 be writable now, so that no localization is computed and then lost; temporaries
 of an earlier, killed write are removed. (Without ``--overwrite`` an existing
-pose file is refused earlier, in ``localize._check_config``.)
+pose file is refused earlier, in ``config.check_config``.)
 """
 
 from __future__ import annotations

@@ -16,9 +16,9 @@ from all training frames, validation frames included, so the warm start's points
 (not the paper's losses) have seen those images.
 
 ``Validator`` localizes the frames with the network as it is (evaluation mode, no
-gradient, float32) exactly as `reloc localize` does: the image resized to the
-training input (``localization.localize.prepare_image``), every output cell a 2D-3D
-correspondence, ``solver.base.solve_pose``.
+gradient, float32) exactly as `reloc localize` does: through ``model.inference``
+(the image resized to the training input, every output cell a 2D-3D
+correspondence), then ``solver.base.solve_pose``.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ from reloc_cli.data.frame import Frame
 from reloc_cli.data.images import load_frame_rgb
 from reloc_cli.errors import ConfigError
 from reloc_cli.geometry import pose_errors
-from reloc_cli.grid import cell_centres_pixels_np
+from reloc_cli.model.inference import InferenceModel, prepare_image
 from reloc_cli.scene.data import SceneData
 from reloc_cli.solver.base import SolverOptions, solve_pose
 
@@ -110,31 +110,25 @@ class Validator:
         solver_options: SolverOptions | None = None,
         seed: int = 0,
     ) -> None:
-        from reloc_cli.localization.localize import prepare_image
-
         self.frames = frames
+        self.image_height = image_height
         self.device = device
         self.options = solver_options or SolverOptions()
         self.seed = seed
         prepared = [prepare_image(load_frame_rgb(f), f.K, image_height) for f in frames]
-        self.images_B3HW = torch.stack(
-            [torch.from_numpy(np.ascontiguousarray(img.transpose(2, 0, 1))) for img, _ in prepared]
-        )
+        self.images = [img for img, _ in prepared]  # the network inputs, loaded once
         self.K_net = [K for _, K in prepared]
 
     def __call__(self, net: torch.nn.Module, chunk: int = 8) -> ValidationResult:
+        model = InferenceModel(net, self.image_height, self.device)
         was_training = net.training
         net.eval()
         preds = []
-        with torch.inference_mode():
-            for start in range(0, len(self.frames), chunk):
-                batch = self.images_B3HW[start : start + chunk].to(self.device).float() / 255.0
-                batch = batch.contiguous(memory_format=torch.channels_last)
-                preds.append(net(batch).double().cpu().numpy())
+        for start in range(0, len(self.frames), chunk):
+            end = start + chunk
+            preds += model.predict_prepared(self.images[start:end], self.K_net[start:end])
         net.train(was_training)
-        pred_B3hw = np.concatenate(preds)
-        xy_N2 = cell_centres_pixels_np(*pred_B3hw.shape[2:])
-        correspondences = [(xy_N2, pred.reshape(3, -1).T) for pred in pred_B3hw]
+        correspondences = [(p.xy_N2, p.xyz_N3) for p in preds]
         return solve_and_score(correspondences, self.K_net, self.frames, self.options, self.seed)
 
 
