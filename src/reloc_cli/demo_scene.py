@@ -8,15 +8,14 @@ from __future__ import annotations
 from pathlib import Path
 
 from reloc_cli.progress import SILENT, ProgressSink
+from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+from reloc_cli.synth import SynthConfig, render_dataset
 
 DEMO_SYNTH = {"width": 320, "height": 240, "frames_per_sequence": 60}
 
 
 def demo_scene(out: Path, progress: ProgressSink = SILENT) -> Path:
     """Render (once) and prepare (once) the demo scene under ``out``; returns scene.h5."""
-    from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
-    from reloc_cli.synth import SynthConfig, render_dataset
-
     dataset = out / "dataset"
     if not (dataset / "synth.json").exists():
         render_dataset(dataset, SynthConfig(**DEMO_SYNTH), progress=progress)

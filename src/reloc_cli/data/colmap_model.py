@@ -25,6 +25,7 @@ from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pycolmap
 
 from reloc_cli.data.files import checked_pose, data_lines, image_size, read_text
 from reloc_cli.data.frame import Frame
@@ -77,8 +78,6 @@ def _image_dir(root: Path, model: Path, options: ReaderOptions) -> Path:
 
 
 def _load(model: Path):
-    import pycolmap  # slow import, only when a COLMAP model is read
-
     try:
         return pycolmap.Reconstruction(str(model))
     except Exception as exc:  # pycolmap raises several types for a bad model

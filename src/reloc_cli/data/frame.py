@@ -8,6 +8,8 @@ from typing import Literal
 
 import numpy as np
 
+from reloc_cli.geometry import invert_rigid
+
 Split = Literal["train", "test"]
 
 
@@ -44,6 +46,4 @@ class Frame:
 
     @property
     def cam_from_world(self) -> np.ndarray:
-        from reloc_cli.geometry import invert_rigid
-
         return invert_rigid(self.world_from_cam)

@@ -30,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from reloc_cli.atomic import atomic_path
+from reloc_cli.evaluation.plots import require_matplotlib
 from reloc_cli.training.run_folder import RunFolder
 
 LOSS_TERMS = ("loss", "single", "multi", "photo", "tri", "init")
@@ -134,8 +135,6 @@ def write_training_curves(run_dir: Path, path: Path | None = None) -> Path | Non
     Returns the path, or None when nothing has been logged yet. Needs matplotlib
     (a ConfigError with the install command otherwise).
     """
-    from reloc_cli.evaluation.plots import require_matplotlib
-
     curves = read_training_curves(run_dir)
     if not curves.panels:
         return None

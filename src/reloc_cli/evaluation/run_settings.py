@@ -16,6 +16,7 @@ from reloc_cli.errors import CheckpointError
 from reloc_cli.evaluation.curves import TrainingCurves, read_training_curves
 from reloc_cli.evaluation.report import RunReport
 from reloc_cli.evaluation.runs import read_side_file
+from reloc_cli.training.config import TrainConfig, flat_options
 from reloc_cli.training.run_folder import CONFIG_NAME, METRICS_NAME, RunFolder
 
 
@@ -67,8 +68,6 @@ def _loss_terms(config: Mapping[str, Any], result: Mapping[str, Any]) -> str:
     while training runs, from the config itself (``TrainConfig.loss_terms``)."""
     terms = result.get("loss_terms")
     if not isinstance(terms, list):
-        from reloc_cli.training.config import TrainConfig
-
         try:
             terms = TrainConfig.from_dict(dict(config)).loss_terms()
         except Exception:  # an older or foreign config: say what is readable
@@ -88,8 +87,6 @@ def _loss_terms(config: Mapping[str, Any], result: Mapping[str, Any]) -> str:
 
 
 def settings_rows(info: RunInfo) -> list[tuple[str, str]]:
-    from reloc_cli.training.config import flat_options
-
     c, m, s = flat_options(info.config), info.meta, info.side
     rows: list[tuple[str, str]] = []
     if info.folder is not None:

@@ -21,12 +21,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 
 from reloc_cli.errors import ConfigError, InputError, SceneFileError
 from reloc_cli.evaluation.errors import line_of
 from reloc_cli.filekind import read_text_input
 from reloc_cli.localization.pose_file import read_pose_file
+from reloc_cli.scene.io import load_scene
 
 POSE_HEADER_PREFIX = "# reloc poses"
 SIDE_SUFFIX = ".json"
@@ -161,16 +163,12 @@ SceneLoader = Callable[[Path], Any]
 
 
 def default_scene_loader(path: Path) -> Any:
-    """``reloc_cli.scene.io.load_scene``, imported only when a scene file is read."""
-    from reloc_cli.scene.io import load_scene
-
+    """``reloc_cli.scene.io.load_scene``."""
     return load_scene(path)
 
 
 def check_scene_file(path: Path) -> None:
     """Fail early, in one line, on a scene path that is missing or not HDF5 at all."""
-    import h5py
-
     path = Path(path)
     if not path.is_file():
         raise InputError("scene file not found", path)

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from reloc_cli.atomic import write_text_atomic
+from reloc_cli.data.files import read_world_from_cam
 from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.geometry import (
     invert_rigid,
@@ -332,8 +333,6 @@ def read_nerfstudio(path: Path) -> dict[str, tuple[np.ndarray, np.ndarray]]:
 
 def read_7scenes_poses(folder: Path) -> dict[str, np.ndarray]:
     """frame name -> cam_from_world from a folder of ``<name>.pose.txt`` files."""
-    from reloc_cli.data.files import read_world_from_cam
-
     folder = Path(folder)
     out = {}
     for path in sorted(folder.rglob(f"*{POSE_SUFFIX}")):

@@ -18,6 +18,8 @@ import numpy as np
 
 from reloc_cli.data.files import centre_K, image_size
 from reloc_cli.errors import ConfigError, InputError
+from reloc_cli.mapping.camera import camera_for_size, map_cameras
+from reloc_cli.scene.io import load_scene
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
 _GLOB_CHARS = set("*?[")
@@ -134,8 +136,6 @@ def loose_images(
 
 def scene_images(scene_path: Path, split: str) -> tuple[list[QueryImage], str]:
     """The frames of one split of a prepared scene, and the scene's name."""
-    from reloc_cli.scene.io import load_scene
-
     scene = load_scene(scene_path)
     frames = [f for f in scene.frames if f.split == split]
     if not frames:
@@ -152,8 +152,6 @@ def scene_images(scene_path: Path, split: str) -> tuple[list[QueryImage], str]:
 
 def _map_camera_images(patterns: list[str] | tuple[str, ...], dataset: Path) -> list[QueryImage]:
     """Loose images taken with a map's camera: K and size of their undistorted version."""
-    from reloc_cli.mapping.camera import camera_for_size, map_cameras
-
     cameras = map_cameras(dataset)
     paths = expand_image_paths(patterns)
     queries = []

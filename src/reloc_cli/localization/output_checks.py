@@ -14,6 +14,7 @@ from pathlib import Path
 
 from reloc_cli.atomic import remove_stale_temporaries
 from reloc_cli.outputs import check_output_file
+from reloc_cli.training.run_folder import checkpoint_path
 
 
 def check_pose_outputs(
@@ -25,8 +26,6 @@ def check_pose_outputs(
 ) -> None:
     """Refuse outputs that are inputs or cannot be written; see the module docstring.
     ``model`` is None for ``--method sift``, which reads no checkpoint."""
-    from reloc_cli.training.run_folder import checkpoint_path
-
     inputs: list[tuple[str, Path]] = []
     if model is not None:
         inputs.append(("model checkpoint", checkpoint_path(Path(model))))

@@ -27,9 +27,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pycolmap
+import torch
 
 from reloc_cli.errors import ConfigError, InputError
-from reloc_cli.scene.colmap_steps import COLMAP_PIXEL_OFFSET, database
+from reloc_cli.scene.colmap_steps import COLMAP_PIXEL_OFFSET, UPSAMPLE_BELOW_PIXELS, database
 from reloc_cli.solver.base import PoseEstimate, SolverOptions, solve_pose
 
 DEFAULT_THRESHOLD_PX = 8.0
@@ -69,8 +71,6 @@ def workdir_of(scene_provenance: dict, workdir: Path | None) -> Path:
 
 def load_sift_map(workdir: Path, colmap_options: dict | None = None) -> SiftMap:
     """Read descriptors and points from `prepare`'s work folder (see the module docstring)."""
-    import pycolmap
-
     db_path, model_dir = Path(workdir) / "database.db", Path(workdir) / "model"
     for path in (db_path, model_dir / "points3D.bin"):
         if not path.exists():
@@ -124,10 +124,6 @@ class SiftExtractor:
         self._extractors: dict[int, object] = {}
 
     def _extractor(self, pixels: int):
-        import pycolmap
-
-        from reloc_cli.scene.colmap_steps import UPSAMPLE_BELOW_PIXELS
-
         octave = self.map.first_octave
         if octave is None:
             octave = -1 if pixels < UPSAMPLE_BELOW_PIXELS else 0
@@ -156,8 +152,6 @@ def match_to_map(
     query_QD: np.ndarray, sift_map: SiftMap, ratio: float = DEFAULT_RATIO
 ) -> tuple[np.ndarray, np.ndarray]:
     """(query indices, point indices) of the matches that pass the ratio test."""
-    import torch
-
     if len(query_QD) == 0:
         return np.zeros(0, np.int64), np.zeros(0, np.int64)
     map_DM = torch.from_numpy(sift_map.descriptors_MD).T

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pycolmap
 
 from reloc_cli.data.map_dataset import MAP_FILE, read_map_file
 from reloc_cli.errors import ConfigError, InputError
@@ -70,8 +71,6 @@ class MapCamera:
     images: int = 0
 
     def to_pycolmap(self):
-        import pycolmap
-
         camera = pycolmap.Camera.create_from_model_name(
             self.camera_id, self.model, 1.0, self.width, self.height
         )
@@ -112,8 +111,6 @@ class MapCamera:
 
 def undistort_options():
     """The options every undistortion of a map uses (the dataset's and the queries')."""
-    import pycolmap
-
     return pycolmap.UndistortCameraOptions()
 
 
@@ -132,8 +129,6 @@ def pinhole_of(undistorted_camera) -> PinholeCamera:
 
 def undistort_rgb(camera: MapCamera, rgb_HW3: np.ndarray) -> np.ndarray:
     """A query image taken with ``camera`` undistorted as the map's images were (uint8 RGB)."""
-    import pycolmap
-
     if rgb_HW3.shape[:2] != (camera.height, camera.width):
         raise ValueError(
             f"image is {rgb_HW3.shape[1]}x{rgb_HW3.shape[0]}, camera is {camera.width}x{camera.height}"

@@ -29,10 +29,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pycolmap
 
 from reloc_cli.data.files import data_lines, parse_floats, read_text
 from reloc_cli.errors import ConfigError, InputError
-from reloc_cli.geometry import quat_wxyz_to_matrix
+from reloc_cli.geometry import quat_wxyz_to_matrix, rotation_angle_deg
 
 ARBITRARY_MEDIAN_DEPTH = 2.0
 """Median point depth of an arbitrary-unit map, in its units."""
@@ -61,8 +62,6 @@ class Similarity:
         return self.scale * np.asarray(points_N3, np.float64) @ self.R.T + self.t
 
     def to_pycolmap(self):
-        import pycolmap
-
         return pycolmap.Sim3d(self.scale, pycolmap.Rotation3d(self.R), self.t)
 
     def to_dict(self) -> dict:
@@ -110,8 +109,6 @@ def fit_alignment(
     map_centres: dict[str, np.ndarray], known: dict[str, np.ndarray], path: Path
 ) -> tuple[Similarity, dict[str, float]]:
     """The similarity taking the map's camera centres onto the known ones, and its residuals."""
-    import pycolmap
-
     pairs = []
     for name, centre in known.items():
         mine = centre_lookup(map_centres, name)
@@ -213,10 +210,6 @@ def compare_poses(
 ) -> PoseComparison:
     """Align the map's camera centres to the known ones (names both have) and score both
     centres and rotations; raises ValueError with fewer than MIN_ALIGN_IMAGES in common."""
-    import pycolmap
-
-    from reloc_cli.geometry import rotation_angle_deg
-
     names = tuple(sorted(set(map_world_from_cam) & set(known_world_from_cam)))
     if len(names) < MIN_ALIGN_IMAGES:
         raise ValueError(f"{len(names)} images in common; need {MIN_ALIGN_IMAGES}")

@@ -32,6 +32,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import pycolmap
+
 from reloc_cli.data import map_dataset as D
 from reloc_cli.data.colmap_model import SPLIT_FILE
 from reloc_cli.errors import ConfigError, InputError
@@ -101,8 +103,6 @@ def _clear(out: Path) -> None:
 
 def map_scene(config: MapConfig, progress: ProgressSink = SILENT) -> MapSummary:
     """Run (or resume) every stage and write the dataset; see the module docstring."""
-    import pycolmap
-
     _check_out(config)
     out = Path(config.out)
     if config.overwrite and out.is_dir():

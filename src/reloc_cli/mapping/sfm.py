@@ -21,6 +21,7 @@ from pathlib import Path
 import pycolmap
 
 from reloc_cli.errors import InputError
+from reloc_cli.mapping.camera import undistort_options
 from reloc_cli.scene import colmap_steps
 
 ProgressFn = Callable[[str, int, int], None]
@@ -297,8 +298,6 @@ def reconstruct(
 
 def undistort(model_dir: Path, image_dir: Path, out_dir: Path, options: SfmOptions) -> None:
     """pycolmap's image undistorter: out_dir/images (PINHOLE images) and out_dir/sparse."""
-    from reloc_cli.mapping.camera import undistort_options
-
     out_dir.mkdir(parents=True, exist_ok=True)
     pycolmap.undistort_images(
         out_dir,

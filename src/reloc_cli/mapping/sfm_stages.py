@@ -12,7 +12,10 @@ import json
 import shutil
 from pathlib import Path
 
+import pycolmap
+
 from reloc_cli.atomic import write_text_atomic
+from reloc_cli.data.files import image_size
 from reloc_cli.errors import ConfigError
 from reloc_cli.mapping import sfm
 from reloc_cli.mapping.run_state import KeptFrame, MapError, MapRun
@@ -22,8 +25,6 @@ from reloc_cli.stage_cache import digest
 
 
 def _camera_priors(run: MapRun, frames: list[KeptFrame], is_video: bool) -> list[sfm.CameraPrior]:
-    import pycolmap
-
     config = run.config
     sizes = {f.name: _size(run.frames_dir / f.name) for f in frames}
     if is_video:
@@ -67,8 +68,6 @@ def _camera_priors(run: MapRun, frames: list[KeptFrame], is_video: bool) -> list
 
 
 def _size(path: Path) -> tuple[int, int]:
-    from reloc_cli.data.files import image_size
-
     return image_size(path)
 
 
@@ -103,8 +102,6 @@ def features_stage(run: MapRun, frames: list[KeptFrame], is_video: bool, h_frame
 
 
 def pycolmap_version() -> str:
-    import pycolmap
-
     return str(pycolmap.__version__)
 
 
@@ -114,8 +111,6 @@ def pycolmap_version() -> str:
 def matching_stage(
     run: MapRun, h_features: str, matcher: str, count: int
 ) -> tuple[str, dict[str, int]]:
-    import pycolmap
-
     o = run.config.sfm
     h = digest(
         {
@@ -155,8 +150,6 @@ def matching_stage(
 
 
 def mapping_stage(run: MapRun, h_matching: str, count: int):
-    import pycolmap
-
     o = run.config.sfm
     h = digest(
         {"matching": h_matching, "mapper": o.mapper, "refine_focal": o.refine_focal, "seed": o.seed}
@@ -215,8 +208,6 @@ def check_registered(run: MapRun, registered: int, kept: int, model_sizes: list[
 
 
 def undistort_stage(run: MapRun, h_mapping: str):
-    import pycolmap
-
     h = digest({"mapping": h_mapping, "options": "pycolmap defaults"})
     cache = run.stage_cache()
     out = run.work / "undistorted"

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pycolmap
 
 from reloc_cli import __version__
 from reloc_cli.atomic import write_text_atomic
@@ -124,8 +125,6 @@ def _write_model(reconstruction, out: Path) -> None:
 
 
 def _cameras(raw, undistorted) -> list[MapCamera]:
-    import pycolmap
-
     counts: dict[int, int] = {}
     for im in raw.images.values():
         if im.has_pose:

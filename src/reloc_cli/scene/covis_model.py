@@ -20,8 +20,11 @@ from dataclasses import dataclass, field
 from pathlib import Path, PurePosixPath
 
 import numpy as np
+import pycolmap
 
+from reloc_cli.data.colmap_model import find_model as find_colmap_model
 from reloc_cli.data.frame import Frame
+from reloc_cli.data.nvm import read_nvm
 from reloc_cli.errors import InputError
 from reloc_cli.scene.tracks import Tracks
 
@@ -44,8 +47,6 @@ def _is_colmap_dir(path: Path) -> bool:
 def find_model(root: Path) -> Path:
     """The model inside a dataset folder: ``reconstruction.nvm`` (or the only ``.nvm``),
     else a COLMAP model folder where the COLMAP reader looks for one."""
-    from reloc_cli.data.colmap_model import find_model as find_colmap_model
-
     root = Path(root)
     if (root / "reconstruction.nvm").is_file():
         return root / "reconstruction.nvm"
@@ -140,8 +141,6 @@ def _unmatched_message(names: Iterable[str], frame_T: list[int]) -> list[str]:
 
 
 def _colmap_model_tracks(path: Path, frames: list[Frame], matcher: FrameMatcher) -> ModelTracks:
-    import pycolmap
-
     try:
         reconstruction = pycolmap.Reconstruction(path)
     except Exception as exc:  # pycolmap raises plain RuntimeError/ValueError on bad files
@@ -205,8 +204,6 @@ def model_tracks(frames: list[Frame], root: Path, model_path: Path | None = None
     path = Path(model_path) if model_path is not None else find_model(root)
     matcher = FrameMatcher(frames, Path(root))
     if path.is_file() and path.suffix.lower() == ".nvm":
-        from reloc_cli.data.nvm import read_nvm
-
         model = read_nvm(path)
         tracks, matched = nvm_tracks(model, frames, matcher)
         _require_some(matched, path)

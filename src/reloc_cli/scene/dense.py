@@ -37,6 +37,7 @@ import torch.nn.functional as F
 
 from reloc_cli.data.frame import Frame
 from reloc_cli.data.images import gray_at
+from reloc_cli.errors import ConfigError
 from reloc_cli.scene.data import CovisibilityTable, DenseDepth
 
 WINDOW = 7
@@ -61,8 +62,6 @@ class DenseOptions:
     neighbours: int = 4
 
     def __post_init__(self) -> None:
-        from reloc_cli.errors import ConfigError
-
         if not 0 < self.scale <= 1:
             raise ConfigError(f"dense scale must be in (0, 1], got {self.scale}")
         if self.planes < 8:

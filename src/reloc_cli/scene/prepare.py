@@ -15,6 +15,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pycolmap
 
 from reloc_cli import __version__
 from reloc_cli.data.frame import Frame
@@ -24,6 +25,8 @@ from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.progress import SILENT, ProgressSink
 from reloc_cli.scene import preflight
 from reloc_cli.scene.colmap_steps import MATCHERS, ColmapOptions
+from reloc_cli.scene.covis_colmap import colmap_tracks
+from reloc_cli.scene.covis_model import model_tracks
 from reloc_cli.scene.data import SceneData
 from reloc_cli.scene.dense import DenseOptions, dense_depth
 from reloc_cli.scene.io import save_scene
@@ -182,8 +185,6 @@ def _tracks(config: PrepareConfig, frames: list[Frame], stages: _Stages) -> _Cov
     if config.covis == "none":
         return _Covis(Tracks.empty())
     if config.covis == "model":
-        from reloc_cli.scene.covis_model import model_tracks
-
         with stages.stage("read model"):
             result = model_tracks(frames, Path(config.dataset).resolve(), config.model_path)
         return _Covis(
@@ -192,8 +193,6 @@ def _tracks(config: PrepareConfig, frames: list[Frame], stages: _Stages) -> _Cov
             dict(result.counts),
             provenance={"model_path": str(result.model_path), "model_kind": result.kind},
         )
-    from reloc_cli.scene.covis_colmap import colmap_tracks
-
     result = colmap_tracks(
         frames,
         config.resolved_workdir,
@@ -236,8 +235,6 @@ def _units(dataset: Path) -> tuple[str, tuple[str, ...]]:
 def _provenance(
     config: PrepareConfig, layout: str, counts: dict[str, int], covis: _Covis, units: str
 ) -> dict:
-    import pycolmap
-
     options = asdict(config)
     return {
         "source_dataset": str(Path(config.dataset).resolve()),

@@ -10,13 +10,12 @@ skewed K the pixels are first mapped to the skew-free K (same rays).
 from __future__ import annotations
 
 import numpy as np
+import pycolmap
 
 from reloc_cli.solver.base import PoseEstimate, SolverOptions, accept_external_pose, failed
 
 
 def _camera(K_33: np.ndarray, xy_N2: np.ndarray):
-    import pycolmap
-
     fx, fy, cx, cy = K_33[0, 0], K_33[1, 1], K_33[0, 2], K_33[1, 2]
     # Width and height only bound the image; take them generously from K and the points.
     width = int(np.ceil(max(2 * cx + 1, xy_N2[:, 0].max() + 1, 1)))
@@ -27,8 +26,6 @@ def _camera(K_33: np.ndarray, xy_N2: np.ndarray):
 def solve(
     xy_N2: np.ndarray, xyz_N3: np.ndarray, K_33: np.ndarray, options: SolverOptions, rng
 ) -> PoseEstimate:
-    import pycolmap
-
     N = len(xy_N2)
     xy = xy_N2
     if K_33[0, 1] != 0.0:  # remove skew: u' = u - s * y_normalised

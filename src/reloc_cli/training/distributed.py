@@ -60,6 +60,8 @@ from datetime import timedelta
 from typing import Any
 
 import torch
+import torch.distributed as dist
+from torch.nn.parallel import DistributedDataParallel
 
 from reloc_cli.devices import resolve_device
 from reloc_cli.errors import ConfigError, DistributedError
@@ -155,8 +157,6 @@ class Ranks:
         return float(values[0]), bool(values[1] > 0)
 
     def _all_reduce(self, values: torch.Tensor, op: str) -> None:
-        import torch.distributed as dist
-
         reduce_op = dist.ReduceOp.SUM if op == "sum" else dist.ReduceOp.MAX
         dist.all_reduce(values, op=reduce_op, group=self.control)
 
@@ -169,8 +169,6 @@ class Ranks:
         SyncBatchNorm, they use each rank's slice."""
         if not self.active:
             return net
-        from torch.nn.parallel import DistributedDataParallel
-
         if device.type == "cuda":
             torch.nn.SyncBatchNorm.convert_sync_batchnorm(net)
         # No buffer broadcast before each forward: the output offset is equal on every
@@ -195,8 +193,6 @@ class Ranks:
 
 def is_peer_failure(exc: BaseException) -> bool:
     """A collective failed because another rank died, hung or could not be reached."""
-    import torch.distributed as dist
-
     if isinstance(exc, dist.DistError):
         return True
     text = str(exc).lower()
@@ -268,8 +264,6 @@ def joined(device_name: str, timeout_s: float = DEFAULT_TIMEOUT_S) -> Iterator[R
     if not launched_by_torchrun():
         yield Ranks()
         return
-    import torch.distributed as dist
-
     rank, world, local = (int(os.environ[k]) for k in _ENV)
     probe = Ranks(rank, world, local, backend="probe")
     device = probe.device(device_name)

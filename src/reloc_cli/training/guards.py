@@ -24,7 +24,9 @@ import torch
 from reloc_cli.atomic import remove_stale_temporaries, write_text_atomic
 from reloc_cli.errors import ConfigError, OutputError
 from reloc_cli.filekind import describe
+from reloc_cli.grid import input_size
 from reloc_cli.losses.spec import LossSpec
+from reloc_cli.model.networks import ARCHS
 from reloc_cli.outputs import check_output_folder
 from reloc_cli.scene.data import SceneData
 from reloc_cli.training.config import TrainConfig
@@ -129,8 +131,6 @@ def activation_bytes(arch: str, batch_B3HW: tuple[int, int, int, int]) -> int:
     Training keeps about these for the backward pass and as much again for their
     gradients; no memory is allocated and no arithmetic done here.
     """
-    from reloc_cli.model.networks import ARCHS
-
     with torch.device("meta"):
         body = ARCHS[arch].make_body()
     total = 0
@@ -162,8 +162,6 @@ def device_memory_bytes(device: torch.device) -> int | None:
 
 def training_memory_bytes(config: TrainConfig, spec: LossSpec, scene: SceneData) -> tuple[int, int]:
     """(preloaded images, 2 x one step's activations) in bytes for this config and scene."""
-    from reloc_cli.grid import input_size
-
     train = scene.split_indices("train")
     first = scene.frames[int(train[0])]
     sampler, arch = config.sampler, config.model.arch
