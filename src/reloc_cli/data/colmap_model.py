@@ -25,6 +25,7 @@ from pathlib import Path, PurePosixPath
 from typing import TYPE_CHECKING
 
 import numpy as np
+import pycolmap
 
 from reloc_cli.data.files import checked_pose, data_lines, image_size, read_text
 from reloc_cli.data.frame import Frame
@@ -32,7 +33,7 @@ from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.geometry import invert_rigid
 
 if TYPE_CHECKING:
-    from reloc_cli.data.read import ReaderOptions
+    from reloc_cli.data.options import ReaderOptions
 
 SPLIT_FILE = "test_images.txt"
 """At the dataset root: test image names, one per line; read when no split_file is given."""
@@ -77,8 +78,6 @@ def _image_dir(root: Path, model: Path, options: ReaderOptions) -> Path:
 
 
 def _load(model: Path):
-    import pycolmap  # slow import, only when a COLMAP model is read
-
     try:
         return pycolmap.Reconstruction(str(model))
     except Exception as exc:  # pycolmap raises several types for a bad model

@@ -4,7 +4,7 @@ The pose file and its side file may be none of the command's inputs (the scene
 file, the checkpoint, a query image), ``--overwrite`` or not; their folder must
 be writable now, so that no localization is computed and then lost; temporaries
 of an earlier, killed write are removed. (Without ``--overwrite`` an existing
-pose file is refused earlier, in ``localize._check_config``.)
+pose file is refused earlier, in ``config.check_config``.)
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from pathlib import Path
 
 from reloc_cli.atomic import remove_stale_temporaries
 from reloc_cli.outputs import check_output_file
+from reloc_cli.training.run_folder import checkpoint_path
 
 
 def check_pose_outputs(
@@ -25,8 +26,6 @@ def check_pose_outputs(
 ) -> None:
     """Refuse outputs that are inputs or cannot be written; see the module docstring.
     ``model`` is None for ``--method sift``, which reads no checkpoint."""
-    from reloc_cli.training.run_folder import checkpoint_path
-
     inputs: list[tuple[str, Path]] = []
     if model is not None:
         inputs.append(("model checkpoint", checkpoint_path(Path(model))))

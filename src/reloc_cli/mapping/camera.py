@@ -19,7 +19,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pycolmap
 
+from reloc_cli.data.map_dataset import MAP_FILE, read_map_file
 from reloc_cli.errors import ConfigError, InputError
 
 CAMERA_MODELS = (
@@ -69,8 +71,6 @@ class MapCamera:
     images: int = 0
 
     def to_pycolmap(self):
-        import pycolmap
-
         camera = pycolmap.Camera.create_from_model_name(
             self.camera_id, self.model, 1.0, self.width, self.height
         )
@@ -111,8 +111,6 @@ class MapCamera:
 
 def undistort_options():
     """The options every undistortion of a map uses (the dataset's and the queries')."""
-    import pycolmap
-
     return pycolmap.UndistortCameraOptions()
 
 
@@ -131,8 +129,6 @@ def pinhole_of(undistorted_camera) -> PinholeCamera:
 
 def undistort_rgb(camera: MapCamera, rgb_HW3: np.ndarray) -> np.ndarray:
     """A query image taken with ``camera`` undistorted as the map's images were (uint8 RGB)."""
-    import pycolmap
-
     if rgb_HW3.shape[:2] != (camera.height, camera.width):
         raise ValueError(
             f"image is {rgb_HW3.shape[1]}x{rgb_HW3.shape[0]}, camera is {camera.width}x{camera.height}"
@@ -164,3 +160,12 @@ def camera_for_size(cameras: list[MapCamera], width: int, height: int, path: Pat
         "--camera cannot tell which one took this image; pass --K instead",
         path,
     )
+
+
+def map_cameras(dataset: Path) -> list[MapCamera]:
+    """The cameras a `reloc map` dataset saved in its ``map.json``."""
+    meta = read_map_file(dataset)
+    try:
+        return [MapCamera.from_dict(d) for d in meta["cameras"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(f"{MAP_FILE} has no valid cameras ({exc})", Path(dataset)) from None

@@ -11,11 +11,12 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+import pycolmap
 
 from reloc_cli import __version__
 from reloc_cli.atomic import write_text_atomic
+from reloc_cli.data import map_dataset as D
 from reloc_cli.data.colmap_model import SPLIT_FILE
-from reloc_cli.mapping import dataset as D
 from reloc_cli.mapping import frame as F
 from reloc_cli.mapping.camera import MapCamera, pinhole_of, undistort_options
 from reloc_cli.mapping.run_state import KeptFrame, MapRun
@@ -23,7 +24,7 @@ from reloc_cli.mapping.sfm_stages import pycolmap_version
 from reloc_cli.mapping.split import block_test_positions
 
 if TYPE_CHECKING:
-    from reloc_cli.mapping.pipeline import MapConfig
+    from reloc_cli.mapping.config import MapConfig
 
 
 def _centres(reconstruction) -> dict[str, np.ndarray]:
@@ -124,8 +125,6 @@ def _write_model(reconstruction, out: Path) -> None:
 
 
 def _cameras(raw, undistorted) -> list[MapCamera]:
-    import pycolmap
-
     counts: dict[int, int] = {}
     for im in raw.images.values():
         if im.has_pose:

@@ -15,14 +15,18 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import pycolmap
 
 from reloc_cli import __version__
 from reloc_cli.data.frame import Frame
+from reloc_cli.data.map_dataset import UNITS_ARBITRARY, dataset_units
 from reloc_cli.data.read import FORMATS, ReaderOptions, detect_format, read_dataset
 from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.progress import SILENT, ProgressSink
 from reloc_cli.scene import preflight
 from reloc_cli.scene.colmap_steps import MATCHERS, ColmapOptions
+from reloc_cli.scene.covis_colmap import colmap_tracks
+from reloc_cli.scene.covis_model import model_tracks
 from reloc_cli.scene.data import SceneData
 from reloc_cli.scene.dense import DenseOptions, dense_depth
 from reloc_cli.scene.io import save_scene
@@ -181,8 +185,6 @@ def _tracks(config: PrepareConfig, frames: list[Frame], stages: _Stages) -> _Cov
     if config.covis == "none":
         return _Covis(Tracks.empty())
     if config.covis == "model":
-        from reloc_cli.scene.covis_model import model_tracks
-
         with stages.stage("read model"):
             result = model_tracks(frames, Path(config.dataset).resolve(), config.model_path)
         return _Covis(
@@ -191,8 +193,6 @@ def _tracks(config: PrepareConfig, frames: list[Frame], stages: _Stages) -> _Cov
             dict(result.counts),
             provenance={"model_path": str(result.model_path), "model_kind": result.kind},
         )
-    from reloc_cli.scene.covis_colmap import colmap_tracks
-
     result = colmap_tracks(
         frames,
         config.resolved_workdir,
@@ -223,8 +223,6 @@ def _dropped_message(stats: TrackStats, threshold: float) -> tuple[str, ...]:
 
 def _units(dataset: Path) -> tuple[str, tuple[str, ...]]:
     """'metres', or 'arbitrary' for a `reloc map` dataset mapped without a scale (with a note)."""
-    from reloc_cli.mapping.dataset import UNITS_ARBITRARY, dataset_units
-
     units = dataset_units(dataset)
     if units == UNITS_ARBITRARY:
         return units, (
@@ -237,8 +235,6 @@ def _units(dataset: Path) -> tuple[str, tuple[str, ...]]:
 def _provenance(
     config: PrepareConfig, layout: str, counts: dict[str, int], covis: _Covis, units: str
 ) -> dict:
-    import pycolmap
-
     options = asdict(config)
     return {
         "source_dataset": str(Path(config.dataset).resolve()),
