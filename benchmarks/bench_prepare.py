@@ -23,8 +23,8 @@ from pathlib import Path
 from reloc_cli.cli.progress import SynthBars
 from reloc_cli.scene.colmap_steps import ColmapOptions
 from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
-from reloc_cli.synth import SynthConfig, render_dataset
-from reloc_cli.synth.writer import INFO_FILE
+from reloc_cli.synth.config import SynthConfig
+from reloc_cli.synth.writer import INFO_FILE, render_dataset
 
 
 def _dataset(folder: Path, frames: int, width: int, height: int) -> Path:

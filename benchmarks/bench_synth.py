@@ -18,8 +18,9 @@ from pathlib import Path
 from rich.console import Console
 from rich.table import Table
 
-from reloc_cli.synth import SynthConfig, build_scene, intrinsics, plan_sequences, render_dataset
-from reloc_cli.synth.render import render_frame
+from reloc_cli.synth.config import SynthConfig, intrinsics
+from reloc_cli.synth.render import build_scene, render_frame
+from reloc_cli.synth.writer import plan_sequences, render_dataset
 
 
 def measure(width: int, height: int, frames: int) -> dict[str, float]:

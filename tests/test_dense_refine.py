@@ -13,7 +13,8 @@ import pytest
 from reloc_cli.data.images import load_depth_m
 from reloc_cli.scene.io import load_scene
 from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
-from reloc_cli.synth import SynthConfig, render_dataset
+from reloc_cli.synth.config import SynthConfig
+from reloc_cli.synth.writer import render_dataset
 
 
 @pytest.fixture(scope="module")

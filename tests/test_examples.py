@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 
 from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
-from reloc_cli.synth import SynthConfig, render_dataset
+from reloc_cli.synth.config import SynthConfig
+from reloc_cli.synth.writer import render_dataset
 
 ROOT = Path(__file__).resolve().parents[1]
 

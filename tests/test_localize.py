@@ -13,7 +13,8 @@ from helpers.stand_in_model import make_images, stand_in_model, truth_frames
 from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.geometry import pose_errors, scale_intrinsics
 from reloc_cli.grid import cell_centres_pixels_np as cell_pixels
-from reloc_cli.localization.inputs import expand_image_paths, loose_images, parse_intrinsics
+from reloc_cli.localization.config import parse_intrinsics
+from reloc_cli.localization.inputs import expand_image_paths, loose_images
 from reloc_cli.localization.localize import LocalizeConfig, localize, side_file_path
 from reloc_cli.localization.pose_file import read_pose_file
 from reloc_cli.model.inference import prepare_image

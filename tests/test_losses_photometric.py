@@ -170,7 +170,8 @@ def test_photo_on_the_synthetic_room_is_low_at_the_truth_and_grows_with_noise():
     import numpy as np
 
     from reloc_cli import geometry as g
-    from reloc_cli.synth import SynthConfig, build_scene, intrinsics, render_frame
+    from reloc_cli.synth.config import SynthConfig, intrinsics
+    from reloc_cli.synth.render import build_scene, render_frame
 
     config = SynthConfig(width=80, height=60, objects=4, focal_aspect=1.03)
     scene = build_scene(config)

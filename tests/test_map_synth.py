@@ -36,7 +36,9 @@ from reloc_cli.mapping.pipeline import MapConfig, map_scene
 from reloc_cli.mapping.select import SelectionOptions
 from reloc_cli.mapping.sfm import SfmOptions
 from reloc_cli.progress import Recorder
-from reloc_cli.synth import SynthConfig, build_scene, intrinsics, plan_sequences, render_frame
+from reloc_cli.synth.config import SynthConfig, intrinsics
+from reloc_cli.synth.render import build_scene, render_frame
+from reloc_cli.synth.writer import plan_sequences
 
 pytestmark = pytest.mark.slow
 

@@ -7,7 +7,8 @@ from typer.testing import CliRunner
 
 from reloc_cli.cli.app import app
 from reloc_cli.scene.io import load_scene
-from reloc_cli.synth import SynthConfig, render_dataset
+from reloc_cli.synth.config import SynthConfig
+from reloc_cli.synth.writer import render_dataset
 
 
 @pytest.fixture(scope="module")

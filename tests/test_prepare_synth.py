@@ -18,7 +18,8 @@ from reloc_cli.scene.colmap_steps import ColmapOptions
 from reloc_cli.scene.covis_colmap import DATABASE, FINGERPRINT, TOO_FEW_VIEWS
 from reloc_cli.scene.io import load_scene
 from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
-from reloc_cli.synth import SynthConfig, render_dataset
+from reloc_cli.synth.config import SynthConfig
+from reloc_cli.synth.writer import render_dataset
 
 NEIGHBOURS = 3
 

@@ -19,7 +19,8 @@ from helpers.box_scene import BoxScene
 from reloc_cli.cli.progress import TrainingBars
 from reloc_cli.errors import CheckpointError
 from reloc_cli.progress import Recorder
-from reloc_cli.synth import SynthConfig, render_dataset
+from reloc_cli.synth.config import SynthConfig
+from reloc_cli.synth.writer import render_dataset
 from reloc_cli.training.checkpoint import RunMetadata
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.loop import train

@@ -13,16 +13,10 @@ from typer.testing import CliRunner
 from reloc_cli import geometry as g
 from reloc_cli.cli.app import app
 from reloc_cli.errors import ConfigError
-from reloc_cli.synth import (
-    SynthConfig,
-    build_scene,
-    intrinsics,
-    plan_sequences,
-    render_dataset,
-    render_frame,
-)
 from reloc_cli.synth import writer as synth_writer
-from reloc_cli.synth.writer import view_statistics
+from reloc_cli.synth.config import SynthConfig, intrinsics
+from reloc_cli.synth.render import build_scene, render_frame
+from reloc_cli.synth.writer import plan_sequences, render_dataset, view_statistics
 
 SMALL = SynthConfig(
     width=160, height=120, frames_per_sequence=24, train_sequences=2, test_sequences=1, seed=3

@@ -233,7 +233,8 @@ def test_trains_on_a_rendered_synthetic_dataset(tmp_path: Path) -> None:
     from reloc_cli.scene.data import CovisibilityTable, SceneData
     from reloc_cli.scene.io import save_scene
     from reloc_cli.scene.neighbours import build_neighbours
-    from reloc_cli.synth import SynthConfig, render_dataset
+    from reloc_cli.synth.config import SynthConfig
+    from reloc_cli.synth.writer import render_dataset
 
     synth = SynthConfig(
         width=64, height=48, frames_per_sequence=16, train_sequences=1, test_sequences=1, objects=2

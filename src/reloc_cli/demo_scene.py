@@ -9,7 +9,8 @@ from pathlib import Path
 
 from reloc_cli.progress import SILENT, ProgressSink
 from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
-from reloc_cli.synth import SynthConfig, render_dataset
+from reloc_cli.synth.config import SynthConfig
+from reloc_cli.synth.writer import render_dataset
 
 DEMO_SYNTH = {"width": 320, "height": 240, "frames_per_sequence": 60}
 

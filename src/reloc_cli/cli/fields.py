@@ -100,3 +100,14 @@ def with_options(
         return run
 
     return decorate
+
+
+def split_options(options: dict[str, Any], *groups: type) -> list[dict[str, Any]]:
+    """``options`` (name -> value) shared out among ``groups`` by their fields' names,
+    in the order given, then a last dict of the rest."""
+    parts: list[dict[str, Any]] = []
+    rest = dict(options)
+    for cls in groups:
+        names = {f.name for f, _ in option_fields(cls)}
+        parts.append({k: rest.pop(k) for k in list(rest) if k in names})
+    return [*parts, rest]

@@ -3,15 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
 from reloc_cli.cli.common import console, err_console, handle_errors
-from reloc_cli.cli.options import OverwriteOption, QuietOption, SeedOption
+from reloc_cli.cli.fields import split_options, with_options
+from reloc_cli.cli.options import QuietOption
 from reloc_cli.cli.progress import map_bars
+from reloc_cli.mapping.config import MapConfig, SelectionOptions, SfmOptions
 
 HELP = "\n\n".join(
     [
@@ -82,6 +84,11 @@ def render_summary(summary) -> Table:
 def register(app: typer.Typer) -> None:
     @app.command("map", help=HELP)
     @handle_errors
+    @with_options(
+        (MapConfig, "Cameras, scale and split"),
+        (SelectionOptions, "Video frames"),
+        (SfmOptions, "COLMAP"),
+    )
     def map_cmd(
         input: Annotated[
             Path,
@@ -95,154 +102,18 @@ def register(app: typer.Typer) -> None:
                 "--out", "-o", help="Dataset folder to write (or resume).", file_okay=False
             ),
         ],
-        fps: Annotated[
-            float | None,
-            typer.Option("--fps", help="Video: frames sampled per second (default 3)."),
-        ] = None,
-        every: Annotated[
-            int | None,
-            typer.Option("--every", help="Video: one frame of every N (instead of --fps)."),
-        ] = None,
-        max_frames: Annotated[
-            int, typer.Option("--max-frames", help="Video: keep at most this many frames.")
-        ] = 300,
-        blur_ratio: Annotated[
-            float,
-            typer.Option(
-                "--blur-ratio",
-                help="Video: drop a frame whose sharpness is under this x the rolling median (0: off).",
-            ),
-        ] = 0.5,
-        min_motion: Annotated[
-            float,
-            typer.Option(
-                "--min-motion",
-                help="Video: drop frames that moved less than this x the image diagonal (0: off).",
-            ),
-        ] = 0.01,
-        resize: Annotated[
-            int | None,
-            typer.Option("--resize", help="Scale inputs to this many pixels on the longer side."),
-        ] = None,
-        camera_model: Annotated[
-            str,
-            typer.Option(
-                "--camera-model",
-                help="COLMAP camera model: SIMPLE_PINHOLE, PINHOLE, SIMPLE_RADIAL, RADIAL, "
-                "OPENCV, OPENCV_FISHEYE (radial ones are undistorted to PINHOLE).",
-            ),
-        ] = "SIMPLE_RADIAL",
-        camera_mode: Annotated[
-            str,
-            typer.Option(
-                "--camera-mode",
-                help="Photo folder: auto (one camera per size and EXIF focal), single, per-image.",
-            ),
-        ] = "auto",
-        focal: Annotated[
-            float | None,
-            typer.Option("--focal", help="Known focal length (px, after --resize); kept fixed."),
-        ] = None,
-        matcher: Annotated[
-            str,
-            typer.Option(
-                "--matcher",
-                help="auto (video: sequential; photos: exhaustive up to 60, else sequential), "
-                "sequential or exhaustive.",
-            ),
-        ] = "auto",
-        overlap: Annotated[
-            int, typer.Option("--overlap", help="Sequential matching: next frames matched.")
-        ] = 8,
-        vocab_tree: Annotated[
-            Path | None,
-            typer.Option(
-                "--vocab-tree",
-                help="COLMAP vocabulary tree file: adds loop detection to sequential matching.",
-                dir_okay=False,
-            ),
-        ] = None,
-        mapper: Annotated[
-            str, typer.Option("--mapper", help="Mapping: global (GLOMAP) or incremental.")
-        ] = "global",
-        features: Annotated[
-            int, typer.Option("--features", help="SIFT keypoints per image at most.")
-        ] = 2048,
-        first_octave: Annotated[
-            int,
-            typer.Option(
-                "--first-octave",
-                help="SIFT first octave: -1 also detects on the 2x upsampled image, 0 does not.",
-            ),
-        ] = 0,
-        scale: Annotated[float | None, typer.Option("--scale", help="Metres per map unit.")] = None,
-        known_distance: Annotated[
-            tuple[str, str, float] | None,
-            typer.Option(
-                "--known-distance",
-                help="IMG_A IMG_B METRES: distance between two camera centres.",
-                metavar="IMG_A IMG_B METRES",
-            ),
-        ] = None,
-        align_to: Annotated[
-            Path | None,
-            typer.Option(
-                "--align-to",
-                help="Known camera positions (NAME X Y Z, or a reloc pose file): Sim3 fit.",
-                dir_okay=False,
-            ),
-        ] = None,
-        gravity_up: Annotated[
-            bool,
-            typer.Option("--gravity-up", help="Turn the world so the cameras' mean up is +z."),
-        ] = False,
-        test_fraction: Annotated[
-            float, typer.Option("--test-fraction", help="Share of registered frames for testing.")
-        ] = 0.125,
-        test_blocks: Annotated[
-            int, typer.Option("--test-blocks", help="Test frames come in this many time blocks.")
-        ] = 4,
-        threads: Annotated[int, typer.Option("--threads", help="CPU threads for COLMAP.")] = 1,
-        seed: SeedOption = 0,
-        overwrite: OverwriteOption = False,
+        options: dict[str, Any] | None = None,
         quiet: QuietOption = False,
     ) -> None:
-        from reloc_cli.mapping.pipeline import MapConfig, map_scene
-        from reloc_cli.mapping.select import SelectionOptions
-        from reloc_cli.mapping.sfm import SfmOptions
+        from reloc_cli.mapping.pipeline import map_scene
 
+        selection, sfm, rest = split_options(options or {}, SelectionOptions, SfmOptions)
         config = MapConfig(
             input=input,
             out=out,
-            selection=SelectionOptions(
-                every=every,
-                fps=fps,
-                max_frames=max_frames,
-                blur_ratio=blur_ratio,
-                min_motion=min_motion,
-            ),
-            sfm=SfmOptions(
-                num_threads=threads,
-                max_num_features=features,
-                first_octave=first_octave,
-                matcher=matcher,
-                overlap=overlap,
-                vocab_tree=vocab_tree,
-                mapper=mapper,
-                refine_focal=focal is None,
-                seed=seed,
-            ),
-            camera_model=camera_model,
-            camera_mode=camera_mode,
-            focal=focal,
-            resize=resize,
-            scale=scale,
-            known_distance=known_distance,
-            align_to=align_to,
-            gravity_up=gravity_up,
-            test_fraction=test_fraction,
-            test_blocks=test_blocks,
-            overwrite=overwrite,
+            selection=SelectionOptions(**selection),
+            sfm=SfmOptions(**sfm),
+            **rest,
         )
         with map_bars(enabled=not quiet) as bars:
             summary = map_scene(config, bars)

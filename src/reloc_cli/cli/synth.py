@@ -5,15 +5,16 @@ from __future__ import annotations
 import json
 import time
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.table import Table
 
 from reloc_cli.cli.common import console, handle_errors
-from reloc_cli.cli.options import OverwriteOption, QuietOption, SeedOption
+from reloc_cli.cli.fields import with_options
+from reloc_cli.cli.options import OverwriteOption, QuietOption
 from reloc_cli.cli.progress import SynthBars
-from reloc_cli.synth import INFO_FILE, SynthConfig, render_dataset
+from reloc_cli.synth.config import INFO_FILE, SynthConfig
 
 HELP = """Render a synthetic textured room with exact poses and depth (7-Scenes layout).
 
@@ -28,31 +29,18 @@ Example: reloc synth demo/ --frames 100 --width 320 --height 240 --seed 1
 def register(app: typer.Typer) -> None:
     @app.command("synth", help=HELP)
     @handle_errors
+    @with_options((SynthConfig, "Scene"))
     def synth(
         out: Annotated[
             Path, typer.Argument(help="Folder to create (refused if it exists and is not empty).")
         ],
-        frames: Annotated[int, typer.Option("--frames", help="Frames per sequence.")] = 100,
-        train_sequences: Annotated[
-            int, typer.Option("--train-sequences", help="Number of training sequences.")
-        ] = 4,
-        test_sequences: Annotated[
-            int, typer.Option("--test-sequences", help="Number of test sequences.")
-        ] = 2,
-        width: Annotated[int, typer.Option("--width", help="Image width in pixels.")] = 640,
-        height: Annotated[int, typer.Option("--height", help="Image height in pixels.")] = 480,
-        seed: SeedOption = 0,
+        options: dict[str, Any] | None = None,
         overwrite: OverwriteOption = False,
         quiet: QuietOption = False,
     ) -> None:
-        config = SynthConfig(
-            width=width,
-            height=height,
-            frames_per_sequence=frames,
-            train_sequences=train_sequences,
-            test_sequences=test_sequences,
-            seed=seed,
-        )
+        from reloc_cli.synth.writer import render_dataset
+
+        config = SynthConfig(**(options or {}))
         started = time.perf_counter()
         with SynthBars(enabled=not quiet) as progress:
             render_dataset(out, config, progress, overwrite=overwrite)

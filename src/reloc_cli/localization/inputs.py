@@ -88,18 +88,6 @@ def _names(paths: list[Path]) -> list[str]:
     return names
 
 
-def parse_intrinsics(text: str) -> tuple[float, float, float, float]:
-    """``fx,fy,cx,cy`` -> four floats; a ConfigError naming the expected form otherwise."""
-    parts = [p.strip() for p in text.split(",")]
-    try:
-        values = tuple(float(p) for p in parts)
-    except ValueError:
-        values = ()
-    if len(values) != 4 or not all(np.isfinite(values)) or values[0] <= 0 or values[1] <= 0:
-        raise ConfigError(f"--K must be fx,fy,cx,cy with positive focal lengths, got {text!r}")
-    return values  # type: ignore[return-value]
-
-
 def loose_images(
     patterns: list[str] | tuple[str, ...],
     focal: float | None,

@@ -34,7 +34,6 @@ from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.scene.colmap_steps import COLMAP_PIXEL_OFFSET, UPSAMPLE_BELOW_PIXELS, database
 from reloc_cli.solver.base import PoseEstimate, SolverOptions, solve_pose
 
-DEFAULT_THRESHOLD_PX = 8.0
 DEFAULT_RATIO = 0.8
 _TOP_K = 16
 _BLOCK_BYTES = 256 * 2**20

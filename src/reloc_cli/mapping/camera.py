@@ -22,27 +22,9 @@ import numpy as np
 import pycolmap
 
 from reloc_cli.data.map_dataset import MAP_FILE, read_map_file
-from reloc_cli.errors import ConfigError, InputError
-
-CAMERA_MODELS = (
-    "SIMPLE_PINHOLE",
-    "PINHOLE",
-    "SIMPLE_RADIAL",
-    "RADIAL",
-    "OPENCV",
-    "OPENCV_FISHEYE",
-)
-"""COLMAP camera models `reloc map` estimates; all are undistorted to PINHOLE."""
+from reloc_cli.errors import InputError
 
 COLMAP_PIXEL_OFFSET = 0.5
-
-
-def check_camera_model(name: str) -> str:
-    if name not in CAMERA_MODELS:
-        raise ConfigError(
-            f"unknown --camera-model {name!r}; choose one of {', '.join(CAMERA_MODELS)}"
-        )
-    return name
 
 
 @dataclass(frozen=True)

@@ -20,9 +20,9 @@ import numpy as np
 from reloc_cli.atomic import atomic_path, write_text_atomic
 from reloc_cli.errors import InputError
 from reloc_cli.mapping import select as S
+from reloc_cli.mapping.config import DEFAULT_VIDEO_FPS, MIN_IMAGES
 from reloc_cli.mapping.run_state import STAGES_FILE, KeptFrame, MapRun
 from reloc_cli.mapping.source import (
-    MIN_IMAGES,
     probe_video,
     read_bgr,
     resized_size,
@@ -31,7 +31,6 @@ from reloc_cli.mapping.source import (
 )
 from reloc_cli.stage_cache import StageCache, digest, file_stamp
 
-DEFAULT_VIDEO_FPS = 3.0
 JPEG_QUALITY = 95
 
 

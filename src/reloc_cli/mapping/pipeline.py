@@ -38,8 +38,7 @@ from reloc_cli.data import map_dataset as D
 from reloc_cli.data.colmap_model import SPLIT_FILE
 from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.mapping import sfm
-from reloc_cli.mapping.camera import CAMERA_MODELS
-from reloc_cli.mapping.config import MapConfig
+from reloc_cli.mapping.config import CAMERA_MODELS, MapConfig
 from reloc_cli.mapping.frames_stage import frames_stage
 from reloc_cli.mapping.run_state import STAGES, STAGES_FILE, MapError, MapRun
 from reloc_cli.mapping.sfm_stages import (

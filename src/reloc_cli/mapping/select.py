@@ -26,6 +26,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from reloc_cli.mapping.config import SelectionOptions
+
 WORK_SIDE = 640
 """Longer side (px) of the grey image the sharpness is measured on (independent of resolution)."""
 MOTION_SIDE = 320
@@ -36,19 +38,6 @@ BLUR_WINDOW = 15
 """Candidates in the rolling median the blur threshold is relative to."""
 MIN_TRACKED = 20
 """Fewest tracked corners for a motion measurement; fewer: the motion is taken as large."""
-
-
-@dataclass(frozen=True)
-class SelectionOptions:
-    """every / fps: sampling (at most one; neither: every frame is a candidate).
-    blur_ratio: 0 turns blur rejection off. min_motion: 0 turns duplicate rejection off.
-    """
-
-    every: int | None = None
-    fps: float | None = None
-    max_frames: int | None = 300
-    blur_ratio: float = 0.5
-    min_motion: float = 0.01
 
 
 @dataclass

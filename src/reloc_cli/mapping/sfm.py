@@ -22,6 +22,7 @@ import pycolmap
 
 from reloc_cli.errors import InputError
 from reloc_cli.mapping.camera import undistort_options
+from reloc_cli.mapping.config import MAPPERS, SfmOptions
 from reloc_cli.scene import colmap_steps
 
 ProgressFn = Callable[[str, int, int], None]
@@ -29,36 +30,6 @@ ProgressFn = Callable[[str, int, int], None]
 EXTRACT_CHUNK = colmap_steps.EXTRACT_CHUNK
 DEFAULT_FOCAL_FACTOR = 1.2
 """COLMAP's focal prior without EXIF: 1.2 x the longer image side."""
-
-MAPPERS = ("incremental", "global")
-MATCHERS = ("auto", "sequential", "exhaustive")
-
-
-@dataclass(frozen=True)
-class SfmOptions:
-    """Options of the COLMAP stages (recorded in map.json).
-
-    num_threads: threads of every COLMAP step (1 keeps a shared machine usable).
-    max_num_features / first_octave: SIFT; first_octave -1 also detects on the
-        image upsampled 2x (more keypoints on small, low-texture frames, ~3x the time).
-    overlap: sequential matching pairs each frame with the next ``overlap`` frames
-        (plus i + 2^k: COLMAP's quadratic overlap).
-    exhaustive_max_images: auto matching is exhaustive up to this many images of
-        a photo folder (n (n - 1) / 2 pairs), sequential in name order beyond.
-    vocab_tree: a COLMAP vocabulary tree file; with it, sequential matching adds
-        loop-closure pairs by image retrieval (loop detection), without it none.
-    """
-
-    num_threads: int = 1
-    max_num_features: int = 2048
-    first_octave: int = 0
-    matcher: str = "auto"
-    overlap: int = 8
-    exhaustive_max_images: int = 60
-    vocab_tree: Path | None = None
-    mapper: str = "global"
-    refine_focal: bool = True
-    seed: int = 0
 
 
 @dataclass(frozen=True)

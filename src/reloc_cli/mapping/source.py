@@ -18,9 +18,7 @@ import numpy as np
 
 from reloc_cli.data.files import IMAGE_SUFFIXES, image_size
 from reloc_cli.errors import InputError
-
-MIN_IMAGES = 3
-"""Fewest images (or kept video frames) a map is attempted from."""
+from reloc_cli.mapping.config import MIN_IMAGES
 
 
 @dataclass(frozen=True)

@@ -13,9 +13,7 @@ from __future__ import annotations
 import numpy as np
 
 from reloc_cli.errors import ConfigError
-
-DEFAULT_FRACTION = 0.125
-DEFAULT_BLOCKS = 4
+from reloc_cli.mapping.config import DEFAULT_BLOCKS, DEFAULT_FRACTION
 
 
 def block_test_positions(

@@ -10,11 +10,13 @@ never a made-up pose.
 from __future__ import annotations
 
 import importlib
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from reloc_cli.errors import ConfigError
+from reloc_cli.options import Check, at_least, non_negative, option, settle
 
 SOLVERS = ("ours", "opencv", "pycolmap")
 _MODULES = {
@@ -27,50 +29,49 @@ MIN_POINTS = 4
 
 @dataclass(frozen=True)
 class SolverOptions:
-    """Options shared by every solver (each maps them onto its own parameters).
+    """Options shared by every solver (each maps them onto its own parameters); each
+    field is one option (``reloc_cli.options``) of `reloc localize`."""
 
-    hypotheses: pose hypotheses to score (ours: minimal sets that pass the fourth-point
-        check; opencv / pycolmap: their maximum number of RANSAC iterations).
-    threshold_px: inlier threshold on the reprojection error, pixels.
-    refine_rounds: at most this many refine / re-collect-inliers rounds (ours).
-    min_inliers: fewer inliers than this after refinement is a failed frame.
-    max_sets_factor: ours draws at most ``max_sets_factor * hypotheses`` minimal sets
-        while collecting ``hypotheses`` that pass the fourth-point check.
-    confidence: RANSAC confidence: opencv and pycolmap stop early with it, and so
-        does ours when ``early_stop`` is set.
-    early_stop: ours stops drawing sets once the best inlier ratio w so far gives
-        (1 - w^4)^sets < 1 - confidence; False draws until ``hypotheses`` are scored
-        (or the set budget is spent), as the paper does.
-    adaptive_refine: ours, after the refinement at ``threshold_px``, refines again on
-        the correspondences within a threshold estimated from the inliers' own
-        residuals (``ransac.ADAPTIVE_SCALE`` x their median, at most ``threshold_px``), not
-        in the paper; False refines at ``threshold_px`` only, as the paper does.
-    """
-
-    hypotheses: int = 256
-    threshold_px: float = 10.0
-    refine_rounds: int = 8
-    min_inliers: int = 10
-    max_sets_factor: int = 8
-    confidence: float = 0.9999
-    early_stop: bool = True
-    adaptive_refine: bool = True
+    hypotheses: int = option(
+        256, "RANSAC hypotheses (the paper: 256); ours: minimal sets that pass the "
+        "fourth-point check, opencv / pycolmap: their most RANSAC iterations.",
+        check=at_least(1), paper=True,
+    )  # fmt: skip
+    threshold_px: float = option(
+        10.0, "Inlier threshold in pixels of the network input, i.e. the image resized to "
+        "the model's training height (e.g. 320x240 for the fast recipe; the paper's 10 px "
+        "are at 640x480); --method sift: native pixels.",
+        flag="--threshold", check=Check(lambda v: math.isfinite(v) and v > 0, "positive"),
+        paper=True,
+    )  # fmt: skip
+    refine_rounds: int = option(
+        8, "Refine / re-collect-inliers rounds after RANSAC (ours).", check=non_negative
+    )
+    min_inliers: int = option(
+        10, "Fewer inliers than this after refinement is a frame not localized.",
+        check=at_least(MIN_POINTS), cli=False,
+    )  # fmt: skip
+    max_sets_factor: int = option(
+        8, "Ours draws at most this many times --hypotheses minimal sets while collecting "
+        "the hypotheses that pass the fourth-point check.", check=at_least(1), cli=False,
+    )  # fmt: skip
+    confidence: float = option(
+        0.9999, "RANSAC confidence: opencv and pycolmap stop early with it, and so does ours "
+        "with --early-stop.", check=Check(lambda v: 0 < v < 1, "in (0, 1)"), cli=False,
+    )  # fmt: skip
+    early_stop: bool = option(
+        True, "Stop drawing hypotheses once the best inlier ratio w so far gives "
+        "(1 - w^4)^sets < 1 - confidence (ours; --no-early-stop scores all --hypotheses, as "
+        "the paper does).", flag="--early-stop/--no-early-stop",
+    )  # fmt: skip
+    adaptive_refine: bool = option(
+        True, "After refining at --threshold, refine again on the correspondences within "
+        "2x the inliers' median residual (ours; not in the paper; --fixed-refine refines at "
+        "--threshold only, as the paper does).", flag="--adaptive-refine/--fixed-refine",
+    )  # fmt: skip
 
     def __post_init__(self) -> None:
-        if self.hypotheses < 1:
-            raise ConfigError(f"hypotheses must be at least 1, got {self.hypotheses}")
-        if not (np.isfinite(self.threshold_px) and self.threshold_px > 0):
-            raise ConfigError(
-                f"threshold must be a positive number of pixels, got {self.threshold_px}"
-            )
-        if self.refine_rounds < 0:
-            raise ConfigError(f"refine_rounds must be >= 0, got {self.refine_rounds}")
-        if self.min_inliers < MIN_POINTS:
-            raise ConfigError(f"min_inliers must be at least {MIN_POINTS}, got {self.min_inliers}")
-        if self.max_sets_factor < 1:
-            raise ConfigError(f"max_sets_factor must be >= 1, got {self.max_sets_factor}")
-        if not 0.0 < self.confidence < 1.0:
-            raise ConfigError(f"confidence must lie in (0, 1), got {self.confidence}")
+        settle(self)
 
     def to_dict(self) -> dict:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}

@@ -23,14 +23,13 @@ import numpy as np
 from reloc_cli.atomic import write_error
 from reloc_cli.errors import ConfigError, OutputError
 from reloc_cli.progress import SILENT, ProgressSink, running
-from reloc_cli.synth.config import SynthConfig, intrinsics, rng_stream
+from reloc_cli.synth.config import INFO_FILE, SynthConfig, intrinsics, rng_stream
 from reloc_cli.synth.render import Scene, build_scene, render_frame
 from reloc_cli.synth.trajectories import loop_shape, nearest_view_errors, sequence_world_from_cam
 
 TRAJECTORY_KEY = 3
 FORMAT_NAME = "reloc-synth"
 FORMAT_VERSION = 1
-INFO_FILE = "synth.json"
 WRITER_THREADS = 2
 
 
