@@ -20,8 +20,9 @@ from reloc_cli.model.networks import build_network
 from reloc_cli.scene.data import CovisibilityTable, SceneData
 from reloc_cli.scene.io import save_scene
 from reloc_cli.scene.schema import ATTR_VERSION
-from reloc_cli.training.checkpoint import RunMetadata, save_checkpoint
+from reloc_cli.training.checkpoint import save_checkpoint
 from reloc_cli.training.config import TrainConfig
+from reloc_cli.training.run_folder import RunMetadata
 
 K = np.array([[260.0, 0.0, 150.0], [0.0, 275.0, 131.0], [0.0, 0.0, 1.0]])
 

@@ -21,11 +21,10 @@ from reloc_cli.errors import CheckpointError
 from reloc_cli.progress import Recorder
 from reloc_cli.synth.config import SynthConfig
 from reloc_cli.synth.writer import render_dataset
-from reloc_cli.training.checkpoint import RunMetadata
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.loop import train
 from reloc_cli.training.metrics_log import append_metrics
-from reloc_cli.training.run_folder import LAYOUT_VERSION, RunFolder, checkpoint_path
+from reloc_cli.training.run_folder import LAYOUT_VERSION, RunFolder, RunMetadata, checkpoint_path
 
 META = RunMetadata("tiny", 48, 64, (0.0, 0.0, 0.0), "box", "ang", 10)
 

@@ -20,10 +20,9 @@ from reloc_cli.localization.localize import LocalizeConfig, localize
 from reloc_cli.scene.data import SceneData
 from reloc_cli.scene.io import save_scene
 from reloc_cli.solver.base import SolverOptions
-from reloc_cli.training.checkpoint import RunMetadata
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.metrics_log import append_metrics
-from reloc_cli.training.run_folder import RunFolder
+from reloc_cli.training.run_folder import RunFolder, RunMetadata
 
 K = np.array([[250.0, 0.0, 161.0], [0.0, 255.0, 118.5], [0.0, 0.0, 1.0]])
 OPTIONS = SolverOptions(hypotheses=64, threshold_px=3.0)

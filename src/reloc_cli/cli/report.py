@@ -191,7 +191,7 @@ def write_html_page(
     """The HTML page, with the point cloud of ``model`` (a progress bar while it predicts)."""
     from reloc_cli.cli.progress import predict_bars
     from reloc_cli.evaluation.html import write_html
-    from reloc_cli.evaluation.html_views import model_cloud
+    from reloc_cli.evaluation.model_cloud import model_cloud
 
     points = None
     if model is not None:

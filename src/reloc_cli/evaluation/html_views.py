@@ -3,7 +3,7 @@
 They draw the camera centres (training grey, true test centres hollow, estimated
 ones filled and joined to the true ones by lines coloured by the frame's error
 ratio, ``evaluation.html_status``; not-localized frames as crosses) and optionally
-a model's predicted scene points (``model_cloud``), in the frame
+a model's predicted scene points (``evaluation.model_cloud``), in the frame
 of ``view_basis``: "up" is minus the mean of the cameras' y axes (OpenCV y points
 down), falling back to the direction in which the centres vary least; the first
 horizontal axis is the main direction of the training camera centres, the second
@@ -15,8 +15,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from html import escape
-from pathlib import Path
-from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -26,12 +24,6 @@ from reloc_cli.evaluation.runs import GroundTruth
 from reloc_cli.evaluation.summary import Threshold
 from reloc_cli.evaluation.svg import Chart, FigureIds, axis_limits
 from reloc_cli.geometry import invert_rigid
-from reloc_cli.progress import SILENT, ProgressSink
-
-if TYPE_CHECKING:
-    from reloc_cli.localization.localize import ModelLoader
-
-MAX_CLOUD_POINTS = 2500
 
 
 # ---- scene views --------------------------------------------------------------------------
@@ -195,88 +187,3 @@ def views_panel(
                 f'<div class="figs">{figs}</div></details>'
             )
     return "".join(parts)
-
-
-# ---- a model's point cloud ------------------------------------------------------------
-def cloud_points(frames, max_points: int = MAX_CLOUD_POINTS, seed: int = 0) -> CloudPoints:
-    """The inliers of FramePoints (``export.points``), subsampled to ``max_points``."""
-    from reloc_cli.export.points import stack_points
-
-    xyz, rgb = stack_points(frames, inliers_only=True)
-    if len(xyz) > max_points:
-        keep = np.sort(np.random.default_rng(seed).choice(len(xyz), max_points, replace=False))
-        xyz, rgb = xyz[keep], rgb[keep]
-    return CloudPoints(xyz, rgb, tuple(f.name for f in frames))
-
-
-def _model_scene_name(model: Path) -> str | None:
-    from reloc_cli.errors import CheckpointError
-    from reloc_cli.training.checkpoint import read_checkpoint
-    from reloc_cli.training.run_folder import RunFolder
-
-    try:
-        return str(RunFolder.of(model).stored().meta["scene_name"])
-    except (CheckpointError, KeyError):
-        return str(read_checkpoint(model)["meta"]["scene_name"])
-
-
-def model_cloud(
-    report: Report,
-    model: Path,
-    frames: int = 4,
-    device: str = "auto",
-    progress: ProgressSink = SILENT,
-    model_loader: ModelLoader | None = None,
-) -> dict[str, CloudPoints]:
-    """The point cloud of ``model`` for the scene it was trained on: the final poses'
-    inliers of ``frames`` test frames spread over the split, with the solver settings
-    of the first run's side file (so the inliers are those of its poses).
-    progress: ``predict_scene_points``' task ``predict``.
-    model_loader: reads ``model`` (None: ``localize``'s default)."""
-    from reloc_cli.errors import ConfigError, RelocError
-    from reloc_cli.export.points import predict_scene_points
-    from reloc_cli.solver.base import SolverOptions
-
-    scenes = [gt for gt in report.ground_truth if gt.frames and gt.split is not None]
-    if not scenes:
-        raise ConfigError("--model needs a scene file (--scene) to take test images from")
-    gt = scenes[0]
-    if len(scenes) > 1:
-        name = _model_scene_name(Path(model))
-        match = [g for g in scenes if g.scene == name]
-        if not match:
-            raise ConfigError(
-                f"--model was trained on scene {name!r}, which is not among the scenes "
-                f"{', '.join(g.scene for g in scenes)}"
-            )
-        gt = match[0]
-    names = list(gt.cam_from_world)
-    picks = sorted(
-        {round(float(x)) for x in np.linspace(0, len(names) - 1, min(frames, len(names)))}
-    )
-    side: Mapping[str, Any] = {}
-    for run in report.runs:
-        src = run.scene_sources.get(gt.scene)
-        if src is not None and src.meta:
-            side = src.meta
-            break
-    recorded = dict(side.get("solver_options") or {})
-    if recorded and "adaptive_refine" not in recorded:
-        recorded["adaptive_refine"] = False  # localized before the option existed
-    try:
-        options = SolverOptions(**recorded)
-    except (TypeError, RelocError):
-        options = SolverOptions()
-    predicted = predict_scene_points(
-        Path(model),
-        gt.source,
-        gt.split or "test",
-        frames=[names[i] for i in picks],
-        device=device,
-        solver=str(side.get("solver") or "ours"),
-        solver_options=options,
-        seed=int(side.get("seed") or 0),
-        progress=progress,
-        model_loader=model_loader,
-    )
-    return {gt.scene: cloud_points(predicted)}

@@ -25,64 +25,24 @@ with ``torch.load(..., weights_only=True)``, which cannot run code:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Iterator
-from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import torch
 
 from reloc_cli.atomic import atomic_path
 from reloc_cli.errors import CheckpointError, OutputError
 from reloc_cli.model.inference import InferenceModel, load_network, state_mismatch
-from reloc_cli.training.run_folder import checkpoint_path
-
-if TYPE_CHECKING:
-    from reloc_cli.training.config import TrainConfig
+from reloc_cli.training.config import TrainConfig
+from reloc_cli.training.run_folder import RunMetadata, checkpoint_path
 
 FORMAT = "reloc-checkpoint"
 VERSION = 1
 _REQUIRED = ("format", "version", "iteration", "model", "config_json", "meta")
-_META_KEYS = (
-    "arch",
-    "image_height",
-    "image_width",
-    "output_offset",
-    "scene_name",
-    "loss_spec",
-    "num_train_frames",
-)
-
-
-@dataclass(frozen=True)
-class RunMetadata:
-    """Scene and model facts stored with every checkpoint (see the module docstring)."""
-
-    arch: str
-    image_height: int
-    image_width: int
-    output_offset: tuple[float, float, float]
-    scene_name: str
-    loss_spec: str
-    num_train_frames: int
-
-    def to_dict(self) -> dict[str, Any]:
-        d = asdict(self)
-        d["output_offset"] = [float(v) for v in self.output_offset]
-        return d
-
-    @classmethod
-    def from_dict(cls, d: dict[str, Any]) -> RunMetadata:
-        return cls(
-            arch=str(d["arch"]),
-            image_height=int(d["image_height"]),
-            image_width=int(d["image_width"]),
-            output_offset=tuple(float(v) for v in d["output_offset"]),  # type: ignore[arg-type]
-            scene_name=str(d["scene_name"]),
-            loss_spec=str(d["loss_spec"]),
-            num_train_frames=int(d["num_train_frames"]),
-        )
+_META_KEYS = tuple(f.name for f in dataclasses.fields(RunMetadata))
 
 
 def save_checkpoint(
@@ -194,8 +154,6 @@ def mismatch_summary(net: torch.nn.Module, payload: dict[str, Any], exc: Excepti
 
 def stored_config(path: Path) -> TrainConfig:
     """The TrainConfig a checkpoint was written with."""
-    from reloc_cli.training.config import TrainConfig
-
     payload = read_checkpoint(path)
     return TrainConfig.from_dict(payload["config"])
 

@@ -24,17 +24,14 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from reloc_cli.atomic import write_text_atomic
 from reloc_cli.errors import CheckpointError
+from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.metrics_log import read_metrics
-
-if TYPE_CHECKING:
-    from reloc_cli.training.checkpoint import RunMetadata
-    from reloc_cli.training.config import TrainConfig
 
 LAYOUT_VERSION = 1
 CHECKPOINT_NAME = "checkpoint.pt"
@@ -44,6 +41,36 @@ METRICS_NAME = "metrics.jsonl"
 CURVES_NAME = "curves.png"
 SNAPSHOT_DIR = "snapshots"
 _SNAPSHOT = re.compile(r"iter-(\d+)\.pt")
+
+
+@dataclass(frozen=True)
+class RunMetadata:
+    """Scene and model facts stored with every checkpoint (see the module docstring)."""
+
+    arch: str
+    image_height: int
+    image_width: int
+    output_offset: tuple[float, float, float]
+    scene_name: str
+    loss_spec: str
+    num_train_frames: int
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["output_offset"] = [float(v) for v in self.output_offset]
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> RunMetadata:
+        return cls(
+            arch=str(d["arch"]),
+            image_height=int(d["image_height"]),
+            image_width=int(d["image_width"]),
+            output_offset=tuple(float(v) for v in d["output_offset"]),  # type: ignore[arg-type]
+            scene_name=str(d["scene_name"]),
+            loss_spec=str(d["loss_spec"]),
+            num_train_frames=int(d["num_train_frames"]),
+        )
 
 
 @dataclass(frozen=True)
@@ -174,8 +201,6 @@ class RunFolder:
 
     def config(self) -> TrainConfig:
         """The TrainConfig of ``config.json``."""
-        from reloc_cli.training.config import TrainConfig
-
         return TrainConfig.from_dict(self.stored().config)
 
     # --- writing (train) -----------------------------------------------------------------

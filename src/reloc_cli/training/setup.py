@@ -30,7 +30,7 @@ from reloc_cli.training.config import RESUMABLE_CHANGES, TrainConfig, config_cha
 from reloc_cli.training.diagnostics import SceneScale, scene_scale
 from reloc_cli.training.distributed import Ranks, check_resume
 from reloc_cli.training.metrics_log import truncate_after
-from reloc_cli.training.run_folder import RunFolder
+from reloc_cli.training.run_folder import RunFolder, RunMetadata
 from reloc_cli.training.sampler import FrameSampler, StagedSampler
 from reloc_cli.training.scene_defaults import HeightChoice, resolve_scene_height
 from reloc_cli.training.validation import ValidationResult, Validator, validation_frames
@@ -46,7 +46,7 @@ class TrainingRun:
     net: CoordinateNet
     optimizer: torch.optim.Adam
     sampler: FrameSampler | StagedSampler
-    meta: ckpt.RunMetadata
+    meta: RunMetadata
     loss_options: LossOptions  # config.losses with proxy_depth auto set from the scene
     precision: str = "fp32"  # config.run.precision resolved for the device: fp32 or bf16
     scale: SceneScale | None = None
@@ -180,7 +180,7 @@ def setup_run(
         validator = Validator(frames, sampler.height, device, seed=config.run.seed)
     optim = config.optim
     optimizer = adam(net.parameters(), lr=optim.lr, betas=optim.adam_betas, eps=optim.adam_eps)
-    meta = ckpt.RunMetadata(
+    meta = RunMetadata(
         arch=config.model.arch,
         image_height=sampler.height,
         image_width=sampler.width,
@@ -227,7 +227,7 @@ def _restore(run: TrainingRun) -> None:
             f"cannot resume with other options than the run was started with: "
             f"{', '.join(changed)} differ (see {run.folder.config_file})"
         )
-    meta = ckpt.RunMetadata.from_dict(payload["meta"])
+    meta = RunMetadata.from_dict(payload["meta"])
     if (meta.scene_name, meta.num_train_frames) != (run.meta.scene_name, run.meta.num_train_frames):
         raise ConfigError(
             f"the run was trained on scene {meta.scene_name!r} ({meta.num_train_frames} training "
