@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -28,7 +30,9 @@ from reloc_cli.grid import cell_centres_pixels_np as cell_pixels
 from reloc_cli.model.archs import ARCHS
 from reloc_cli.model.networks import build_network, count_parameters
 from reloc_cli.solver import SOLVERS, SolverOptions, solve_pose
-from reloc_cli.solver.synthetic import random_cam_from_world
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the shared PnP problems
+from helpers.pnp import random_cam_from_world
 
 WIDTH, HEIGHT = 640, 480
 K = np.array([[525.0, 0.0, 319.5], [0.0, 525.0, 239.5], [0.0, 0.0, 1.0]])

@@ -20,7 +20,9 @@ from __future__ import annotations
 
 import argparse
 import os
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 from rich.console import Console
@@ -28,7 +30,9 @@ from rich.table import Table
 
 from reloc_cli.geometry import pose_errors
 from reloc_cli.solver import SolverOptions, solve_pose
-from reloc_cli.solver.synthetic import make_correspondences
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))  # the shared PnP problems
+from helpers.pnp import make_correspondences
 
 SOLVERS = {
     "ours": ("ours", SolverOptions()),

@@ -36,10 +36,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from scoring import score_test_split  # benchmarks/scoring.py, beside this script
 
 from reloc_cli.cli.progress import TrainingBars
 from reloc_cli.demo_scene import demo_scene
-from reloc_cli.evaluation.scoring import score_test_split
 from reloc_cli.training.config import build_config
 from reloc_cli.training.loop import train
 from reloc_cli.training.run_folder import RunFolder

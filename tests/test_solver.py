@@ -5,11 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helpers.pnp import make_correspondences, random_cam_from_world
 from reloc_cli.errors import ConfigError
 from reloc_cli.geometry import pose_errors, project
 from reloc_cli.solver import SOLVERS, SolverOptions, solve_pose
 from reloc_cli.solver.ransac import InlierCounter, sets_needed
-from reloc_cli.solver.synthetic import make_correspondences, random_cam_from_world
 
 N = 4800
 

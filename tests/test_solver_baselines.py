@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from helpers.pnp import make_correspondences
 from reloc_cli.geometry import pose_errors
 from reloc_cli.solver import SolverOptions, solve_pose
-from reloc_cli.solver.synthetic import make_correspondences
 
 N = 4800
 # Noise-free: every solver ends with a refinement on the inliers, so the pose is

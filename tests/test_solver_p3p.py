@@ -8,6 +8,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from helpers.pnp import random_cam_from_world
 from reloc_cli.geometry import (
     invert_rigid,
     pose_errors,
@@ -16,7 +17,6 @@ from reloc_cli.geometry import (
     transform_points,
 )
 from reloc_cli.solver.p3p import p3p, quartic_real_roots
-from reloc_cli.solver.synthetic import random_cam_from_world
 
 
 def _triangles(rng: np.random.Generator, S: int):

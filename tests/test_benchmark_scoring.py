@@ -1,16 +1,25 @@
-"""score_test_split: localize a split and score it (the benchmarks' shared helper)."""
+"""benchmarks/scoring.py's score_test_split: localize a split and score it."""
 
 from __future__ import annotations
 
+import importlib.util
+import sys
 import math
 from collections.abc import Callable
 from pathlib import Path
 
 from helpers.box_scene import BoxScene
-from reloc_cli.evaluation.scoring import score_test_split
 from reloc_cli.localization.pose_file import read_pose_file
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.loop import train
+
+_SCORING = Path(__file__).resolve().parents[1] / "benchmarks" / "scoring.py"
+_spec = importlib.util.spec_from_file_location("benchmark_scoring", _SCORING)
+assert _spec is not None and _spec.loader is not None
+_module = importlib.util.module_from_spec(_spec)
+sys.modules[_spec.name] = _module  # its dataclass looks itself up there
+_spec.loader.exec_module(_module)
+score_test_split = _module.score_test_split
 
 
 def test_scores_every_kth_test_frame(box_scenes: Callable[..., BoxScene], tmp_path: Path) -> None:

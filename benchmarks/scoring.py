@@ -1,5 +1,5 @@
 """Score one model on a scene's test split: 5cm/5° share, median pose errors, and the
-median scene-coordinate error where the frames have depth (for benchmarks)."""
+median scene-coordinate error where the frames have depth (time_to_accuracy.py's helper)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,16 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import torch
+
+from reloc_cli.evaluation.errors import frame_errors
+from reloc_cli.evaluation.scene_coords import scene_coordinate_errors
+from reloc_cli.evaluation.summary import Threshold, summarize
+from reloc_cli.localization.config import LocalizeConfig
+from reloc_cli.localization.localize import localize
+from reloc_cli.localization.pose_file import read_pose_file
+from reloc_cli.scene.io import load_scene
+from reloc_cli.training.checkpoint import load_inference_model
 
 
 @dataclass(frozen=True)
@@ -23,16 +33,6 @@ def score_test_split(
 ) -> SplitScore:
     """Localize every ``every``-th test frame with ``model`` (a run folder or snapshot),
     writing ``poses_out``, and score it; depth is used only to measure, on the CPU."""
-    import torch
-
-    from reloc_cli.evaluation.errors import frame_errors
-    from reloc_cli.evaluation.scene_coords import scene_coordinate_errors
-    from reloc_cli.evaluation.summary import Threshold, summarize
-    from reloc_cli.localization.localize import LocalizeConfig, localize
-    from reloc_cli.localization.pose_file import read_pose_file
-    from reloc_cli.scene.io import load_scene
-    from reloc_cli.training.checkpoint import load_inference_model
-
     config = LocalizeConfig(
         model=model, out=poses_out, scene=scene_path, overwrite=True, every=every
     )
