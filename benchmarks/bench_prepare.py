@@ -21,8 +21,8 @@ from dataclasses import asdict
 from pathlib import Path
 
 from reloc_cli.cli.progress import SynthBars
-from reloc_cli.scene.colmap_steps import ColmapOptions
-from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+from reloc_cli.scene.options import ColmapOptions, PrepareConfig
+from reloc_cli.scene.prepare import prepare_scene
 from reloc_cli.synth.config import SynthConfig
 from reloc_cli.synth.writer import INFO_FILE, render_dataset
 

@@ -22,8 +22,9 @@ import numpy as np
 import torch
 
 from reloc_cli.data.images import load_depth_m
-from reloc_cli.scene.dense import DenseOptions, dense_depth
+from reloc_cli.scene.dense import dense_depth
 from reloc_cli.scene.io import load_scene
+from reloc_cli.scene.options import DenseOptions
 from reloc_cli.training.validation import validation_frames
 
 

@@ -12,7 +12,8 @@ import pytest
 
 from reloc_cli.data.images import load_depth_m
 from reloc_cli.scene.io import load_scene
-from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+from reloc_cli.scene.options import PrepareConfig
+from reloc_cli.scene.prepare import prepare_scene
 from reloc_cli.synth.config import SynthConfig
 from reloc_cli.synth.writer import render_dataset
 

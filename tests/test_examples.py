@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+from reloc_cli.scene.options import PrepareConfig
+from reloc_cli.scene.prepare import prepare_scene
 from reloc_cli.synth.config import SynthConfig
 from reloc_cli.synth.writer import render_dataset
 

@@ -183,7 +183,8 @@ def test_query_undistortion_matches_the_maps_images(mapped):
 
 def test_prepare_reuses_the_model_and_knows_the_units(mapped, tmp_path):
     from reloc_cli.scene.io import load_scene
-    from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+    from reloc_cli.scene.options import PrepareConfig
+    from reloc_cli.scene.prepare import prepare_scene
 
     _, _, out, _ = mapped
     summary = prepare_scene(PrepareConfig(dataset=out, out=tmp_path / "scene.h5", covis="model"))

@@ -47,8 +47,8 @@ def test_covis_none(tiny, tmp_path):
     ("args", "needle"),
     [
         (["/no/such/dataset"], "dataset folder not found"),
-        (["{tiny}", "--covis", "sift"], "unknown --covis"),
-        (["{tiny}", "--matcher", "vocab"], "unknown --matcher"),
+        (["{tiny}", "--covis", "sift"], "--covis must be one of"),
+        (["{tiny}", "--matcher", "vocab"], "--matcher must be one of"),
         (["{tiny}", "--covis", "model"], "no model found"),
     ],
 )

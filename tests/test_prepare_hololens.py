@@ -9,7 +9,8 @@ import pytest
 from reloc_cli.data.images import depth_intrinsics, load_depth_m
 from reloc_cli.geometry import transform_points, unproject
 from reloc_cli.scene.io import load_scene
-from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+from reloc_cli.scene.options import PrepareConfig
+from reloc_cli.scene.prepare import prepare_scene
 
 pytestmark = pytest.mark.sample_data
 

@@ -14,10 +14,10 @@ import pytest
 from reloc_cli.data.images import load_depth_m
 from reloc_cli.geometry import invert_rigid, project, transform_points, unproject
 from reloc_cli.scene import colmap_steps
-from reloc_cli.scene.colmap_steps import ColmapOptions
 from reloc_cli.scene.covis_colmap import DATABASE, FINGERPRINT, TOO_FEW_VIEWS
 from reloc_cli.scene.io import load_scene
-from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+from reloc_cli.scene.options import ColmapOptions, PrepareConfig
+from reloc_cli.scene.prepare import prepare_scene
 from reloc_cli.synth.config import SynthConfig
 from reloc_cli.synth.writer import render_dataset
 

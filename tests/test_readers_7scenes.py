@@ -14,7 +14,8 @@ from helpers.datasets import make_7scenes, write_image, write_matrix
 from helpers.depth_check import depth_agreement
 from reloc_cli.data.files import image_size
 from reloc_cli.data.images import SEVENSCENES_DEPTH_K, depth_intrinsics, load_depth_m, load_rgb
-from reloc_cli.data.read import ReaderOptions, detect_format, read_dataset
+from reloc_cli.data.options import ReaderOptions
+from reloc_cli.data.read import detect_format, read_dataset
 from reloc_cli.errors import InputError
 
 

@@ -14,7 +14,8 @@ from helpers.datasets import make_7scenes, make_cambridge, make_colmap_text, mak
 from reloc_cli.cli.common import handle_errors
 from reloc_cli.data.frame import Frame
 from reloc_cli.data.images import load_depth_m, load_rgb
-from reloc_cli.data.read import ReaderOptions, detect_format, read_dataset
+from reloc_cli.data.options import ReaderOptions
+from reloc_cli.data.read import detect_format, read_dataset
 from reloc_cli.errors import ConfigError, InputError
 
 

@@ -7,7 +7,8 @@ import pytest
 
 from helpers.datasets import make_cambridge
 from reloc_cli.data.images import load_frame_rgb, load_rgb
-from reloc_cli.data.read import ReaderOptions, detect_format, read_dataset
+from reloc_cli.data.options import ReaderOptions
+from reloc_cli.data.read import detect_format, read_dataset
 from reloc_cli.geometry import project, transform_points
 
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 
 from helpers.datasets import make_colmap_text
-from reloc_cli.data.read import ReaderOptions, detect_format, read_dataset
+from reloc_cli.data.options import ReaderOptions
+from reloc_cli.data.read import detect_format, read_dataset
 from reloc_cli.errors import InputError
 from reloc_cli.geometry import invert_rigid, project, quat_wxyz_to_matrix, rigid
 

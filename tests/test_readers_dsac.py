@@ -10,7 +10,8 @@ import pytest
 from helpers.datasets import make_dsac
 from helpers.depth_check import depth_agreement
 from reloc_cli.data.images import depth_intrinsics, load_depth_m
-from reloc_cli.data.read import ReaderOptions, detect_format, read_dataset
+from reloc_cli.data.options import ReaderOptions
+from reloc_cli.data.read import detect_format, read_dataset
 
 
 @pytest.fixture(scope="module")

@@ -9,12 +9,13 @@ import cv2
 import numpy as np
 import pytest
 
-from reloc_cli.data.read import ReaderOptions
+from reloc_cli.data.options import ReaderOptions
 from reloc_cli.errors import InputError
 from reloc_cli.geometry import invert_rigid, matrix_to_quat_wxyz, project, rigid
 from reloc_cli.scene.covis_model import FrameMatcher, find_model
 from reloc_cli.scene.io import load_scene
-from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+from reloc_cli.scene.options import PrepareConfig
+from reloc_cli.scene.prepare import prepare_scene
 
 
 def _check_reprojection(scene, tolerance_px: float) -> int:

@@ -8,7 +8,8 @@ from __future__ import annotations
 from pathlib import Path
 
 from reloc_cli.progress import SILENT, ProgressSink
-from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+from reloc_cli.scene.options import PrepareConfig
+from reloc_cli.scene.prepare import prepare_scene
 from reloc_cli.synth.config import SynthConfig
 from reloc_cli.synth.writer import render_dataset
 

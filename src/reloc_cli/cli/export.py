@@ -9,7 +9,18 @@ import typer
 
 from reloc_cli.cli.common import err_console, handle_errors, loaders
 from reloc_cli.cli.options import DeviceOption, OverwriteOption, QuietOption
+from reloc_cli.cli.progress import predict_bars
 from reloc_cli.errors import ConfigError
+from reloc_cli.evaluation.runs import (
+    check_scene_file,
+    discover_run,
+    read_side_file,
+    scene_paths_from_side_files,
+)
+from reloc_cli.export.ply import write_ply
+from reloc_cli.localization.pose_file import read_pose_file
+from reloc_cli.scene.io import load_scene
+from reloc_cli.solver.base import SolverOptions
 
 if TYPE_CHECKING:
     from reloc_cli.localization.localize import ModelLoader
@@ -28,7 +39,6 @@ def _scene_for(poses: Path | None, scene: Path | None) -> Path | None:
     """--scene, else the scene file that the pose file's side file names."""
     if scene is not None or poses is None:
         return scene
-    from reloc_cli.evaluation.runs import discover_run, scene_paths_from_side_files
 
     sources = discover_run(poses)
     if not any(s.meta.get("scene") for s in sources):
@@ -105,17 +115,13 @@ def register(app: typer.Typer) -> None:
 
 
 def _export_poses(poses: Path, fmt: str, out: Path, scene: Path | None, overwrite: bool) -> None:
-    from reloc_cli.evaluation.runs import check_scene_file
     from reloc_cli.export.poses import POSE_FORMATS, export_frames, write_poses
-    from reloc_cli.localization.pose_file import read_pose_file
 
     if fmt not in POSE_FORMATS:
         raise ConfigError(f"unknown pose format {fmt!r}: choose one of {', '.join(POSE_FORMATS)}")
     records = read_pose_file(poses)
     by_name = None
     if scene is not None:
-        from reloc_cli.scene.io import load_scene
-
         check_scene_file(scene)
         by_name = {f.name: f for f in load_scene(scene).frames}
     frames, failed = export_frames(records, by_name)
@@ -144,11 +150,7 @@ def _export_ply(
     quiet: bool,
     model_loader: ModelLoader | None = None,
 ) -> None:
-    from reloc_cli.cli.progress import predict_bars
-    from reloc_cli.evaluation.runs import check_scene_file, read_side_file
-    from reloc_cli.export.ply import write_ply
     from reloc_cli.export.points import predict_scene_points, stack_points
-    from reloc_cli.solver.base import SolverOptions
 
     if ply.exists() and not overwrite:
         raise ConfigError(f"{ply} exists; pass --overwrite to replace it")

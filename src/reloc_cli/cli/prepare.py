@@ -3,16 +3,18 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 from rich.markup import escape
 from rich.table import Table
 
 from reloc_cli.cli.common import console, err_console, handle_errors
-from reloc_cli.cli.options import DatasetFormatOption, QuietOption
+from reloc_cli.cli.fields import split_options, with_options
+from reloc_cli.cli.options import QuietOption
 from reloc_cli.cli.progress import prepare_bars
-from reloc_cli.scene.tracks import DEFAULT_MAX_OBSERVATIONS
+from reloc_cli.data.options import ReaderOptions
+from reloc_cli.scene.options import ColmapOptions, PrepareConfig
 
 HELP = "\n\n".join(
     [
@@ -64,6 +66,9 @@ def _render(summary) -> None:
 def register(app: typer.Typer) -> None:
     @app.command("prepare", help=HELP)
     @handle_errors
+    @with_options(
+        (PrepareConfig, "Scene file"), (ReaderOptions, "Dataset reader"), (ColmapOptions, "COLMAP")
+    )
     def prepare(
         dataset: Annotated[
             Path,
@@ -84,109 +89,18 @@ def register(app: typer.Typer) -> None:
                 metavar="SCENE.h5",
             ),
         ],
-        fmt: DatasetFormatOption = "auto",
-        covis: Annotated[
-            str, typer.Option("--covis", help="Co-visibility source: colmap, model or none.")
-        ] = "colmap",
-        matcher: Annotated[
-            str,
-            typer.Option(
-                "--matcher",
-                help="COLMAP matching: sequential, spatial, exhaustive, or auto "
-                "(exhaustive up to 30 training frames, else sequential + spatial).",
-            ),
-        ] = "auto",
-        neighbours: Annotated[
-            int,
-            typer.Option(
-                "--neighbours", help="Max frame-index distance of photometric neighbours."
-            ),
-        ] = 10,
-        workdir: Annotated[
-            Path | None,
-            typer.Option(
-                "--workdir",
-                help="COLMAP database and model (default: <out stem>.colmap beside --out).",
-                file_okay=False,
-            ),
-        ] = None,
-        model: Annotated[
-            Path | None,
-            typer.Option(
-                "--model", help="Model for --covis model (default: found in the dataset folder)."
-            ),
-        ] = None,
-        focal: Annotated[
-            float | None,
-            typer.Option("--focal", help="Reader: override the focal length (pixels)."),
-        ] = None,
-        target_height: Annotated[
-            int | None,
-            typer.Option(
-                "--target-height",
-                help="Reader (Cambridge): frames describe images resized to this height.",
-            ),
-        ] = None,
-        max_train_frames: Annotated[
-            int | None,
-            typer.Option(
-                "--max-train-frames", help="Keep only the first N training frames (quick runs)."
-            ),
-        ] = None,
-        max_observations: Annotated[
-            int,
-            typer.Option(
-                "--max-observations",
-                help="Observations kept per keypoint, spread evenly along its track (bounds the file).",
-            ),
-        ] = DEFAULT_MAX_OBSERVATIONS,
-        threads: Annotated[int, typer.Option("--threads", help="CPU threads for COLMAP.")] = 2,
-        sift_peak_threshold: Annotated[
-            float | None,
-            typer.Option(
-                "--sift-peak-threshold",
-                help="SIFT detection threshold; lower finds more keypoints (denser "
-                "co-visibility, slower). (default: COLMAP's 0.0067)",
-            ),
-        ] = None,
-        dense: Annotated[
-            bool,
-            typer.Option(
-                "--dense/--no-dense",
-                help="Plane-sweep depth of the training frames from their images and poses, "
-                "which `localize` aligns each pose to (not in the paper; needs co-visibility).",
-            ),
-        ] = True,
-        overwrite: Annotated[
-            bool,
-            typer.Option(
-                "--overwrite",
-                help="Discard the COLMAP work folder and rebuild it; also replace an --out "
-                "file that is not a scene file.",
-            ),
-        ] = False,
+        options: dict[str, Any] | None = None,
         quiet: QuietOption = False,
     ) -> None:
-        from reloc_cli.data.read import ReaderOptions
-        from reloc_cli.scene.colmap_steps import ColmapOptions
-        from reloc_cli.scene.prepare import PrepareConfig, prepare_scene
+        from reloc_cli.scene.prepare import prepare_scene
 
+        reader, colmap, rest = split_options(options or {}, ReaderOptions, ColmapOptions)
         config = PrepareConfig(
             dataset=dataset,
             out=out,
-            format=fmt,
-            covis=covis,
-            model_path=model,
-            neighbours=neighbours,
-            workdir=workdir,
-            overwrite=overwrite,
-            reader=ReaderOptions(focal=focal, target_height=target_height),
-            colmap=ColmapOptions(
-                matcher=matcher, num_threads=threads, peak_threshold=sift_peak_threshold
-            ),
-            max_train_frames=max_train_frames,
-            max_observations=max_observations,
-            dense=dense,
+            reader=ReaderOptions(**reader),
+            colmap=ColmapOptions(**colmap),
+            **rest,
         )
         with prepare_bars(enabled=not quiet) as progress:
             summary = prepare_scene(config, progress)

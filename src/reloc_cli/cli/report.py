@@ -9,8 +9,10 @@ import typer
 
 from reloc_cli.cli.common import console, err_console, handle_errors, loaders
 from reloc_cli.cli.options import DeviceOption
+from reloc_cli.cli.progress import predict_bars
 from reloc_cli.cli.report_table import FORMATS, check_format, render_report, rich_table
 from reloc_cli.errors import CheckpointError, ConfigError
+from reloc_cli.evaluation.plots import check_plot_path, write_error_plot
 from reloc_cli.evaluation.render import notes
 from reloc_cli.evaluation.report import Report, ReportConfig, build_report
 from reloc_cli.evaluation.summary import looks_like_threshold, parse_thresholds
@@ -148,8 +150,6 @@ def register(app: typer.Typer) -> None:
             raise CheckpointError("model not found (expected a run folder or a checkpoint)", model)
         run_paths, extra_tokens = split_run_tokens(runs, bool(thresholds))
         if plot is not None:
-            from reloc_cli.evaluation.plots import check_plot_path
-
             check_plot_path(plot)  # fail before any work when matplotlib is missing
             inputs = [*run_paths, *(scene or ()), *(gt or ())]
             check_output_file(  # never over an input; the folder writable before any work
@@ -172,8 +172,6 @@ def register(app: typer.Typer) -> None:
         else:
             typer.echo(render_report(result, fmt), nl=False)
         if plot is not None:
-            from reloc_cli.evaluation.plots import write_error_plot
-
             write_error_plot(result, plot)
             err_console.print(f"wrote {plot}", markup=False, highlight=False)
         if html is not None:
@@ -189,7 +187,6 @@ def write_html_page(
     model_loader: ModelLoader | None = None,
 ) -> None:
     """The HTML page, with the point cloud of ``model`` (a progress bar while it predicts)."""
-    from reloc_cli.cli.progress import predict_bars
     from reloc_cli.evaluation.html import write_html
     from reloc_cli.evaluation.model_cloud import model_cloud
 

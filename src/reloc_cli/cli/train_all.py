@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import shlex
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import Annotated, Any
 
 import typer
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
@@ -13,9 +13,7 @@ from rich.table import Table
 from reloc_cli.cli.common import console, err_console, handle_errors
 from reloc_cli.cli.options import QuietOption
 from reloc_cli.errors import ConfigError
-
-if TYPE_CHECKING:
-    from reloc_cli.training.many import SceneJob, SceneOutcome
+from reloc_cli.training.many import SceneJob, SceneOutcome, plan, train_many
 
 INTERRUPTED_EXIT = 130
 # chosen per scene by train-all itself
@@ -64,7 +62,6 @@ def register(app: typer.Typer) -> None:
         ] = None,
         quiet: QuietOption = False,
     ) -> None:
-        from reloc_cli.training.many import plan, train_many
 
         device_list = [d.strip() for d in devices.split(",") if d.strip()]
         args, iterations = _check_train_args(app, train_args or "", scenes[0], out)

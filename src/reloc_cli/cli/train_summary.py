@@ -10,6 +10,8 @@ from rich.table import Table
 
 from reloc_cli.cli.common import err_console
 from reloc_cli.errors import RelocError
+from reloc_cli.evaluation.curves import write_training_curves
+from reloc_cli.evaluation.plots import INSTALL_HINT, matplotlib_available
 from reloc_cli.training.run_folder import RunFolder
 
 if TYPE_CHECKING:
@@ -93,8 +95,6 @@ def curves_writer(run_dir: Path, enabled: bool = True) -> Callable[[int], None] 
     failing plot warns once and training goes on."""
     if not enabled:
         return None
-    from reloc_cli.evaluation.curves import write_training_curves
-    from reloc_cli.evaluation.plots import INSTALL_HINT, matplotlib_available
 
     failed = False
 

@@ -5,24 +5,45 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+from reloc_cli.options import at_least, option, positive, settle
+
+FORMATS = ("auto", "7scenes", "cambridge", "colmap", "dsac")
+"""The dataset layouts ``read.read_dataset`` reads ('auto' detects)."""
+
+
+def _pair(value: Any, _: Any) -> tuple[float, float]:
+    return tuple(float(v) for v in value)  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
 class ReaderOptions:
-    """Options of the dataset readers; the defaults suit the published datasets.
+    """Options of the dataset readers; the defaults suit the published datasets."""
 
-    focal: override fx = fy in pixels of the native images (7-Scenes default 525).
-    principal_point: override (cx, cy) in pixels, our convention (top-left pixel centre (0, 0)).
-    target_height: Cambridge only: frames describe images resized to this height,
-        K scaled (load pixels with ``images.load_frame_rgb``).
-    split_file: COLMAP model: a list of test image names, one per line.
-    test_every: COLMAP model without split_file: images 0, N, 2N, ... in name order are test.
-    image_dir: COLMAP model: the image folder, if not images/ at the root or beside the model.
-    """
+    focal: float | None = option(
+        None, "Reader: override the focal length fx = fy (pixels of the native images; "
+        "7-Scenes: 525).", check=positive, none="the dataset's",
+    )  # fmt: skip
+    principal_point: tuple[float, float] | None = option(
+        None, "Override (cx, cy) in pixels (top-left pixel centre (0, 0)).", coerce=_pair,
+        cli=False,
+    )  # fmt: skip
+    target_height: int | None = option(
+        None, "Reader (Cambridge): frames describe images resized to this height, K scaled.",
+        check=at_least(16), none="the images' own",
+    )  # fmt: skip
+    split_file: Path | None = option(
+        None, "COLMAP model: a list of test image names, one per line.", cli=False
+    )
+    test_every: int = option(
+        8, "COLMAP model without a split file: images 0, N, 2N, ... in name order are test.",
+        check=at_least(2), cli=False,
+    )  # fmt: skip
+    image_dir: Path | None = option(
+        None, "COLMAP model: the image folder, if not images/ at the root or beside the model.",
+        cli=False,
+    )  # fmt: skip
 
-    focal: float | None = None
-    principal_point: tuple[float, float] | None = None
-    target_height: int | None = None
-    split_file: Path | None = None
-    test_every: int = 8
-    image_dir: Path | None = None
+    def __post_init__(self) -> None:
+        settle(self)

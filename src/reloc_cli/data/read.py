@@ -15,12 +15,9 @@ from reloc_cli.data.cambridge import looks_like_cambridge, read_cambridge
 from reloc_cli.data.colmap_model import find_model, read_colmap
 from reloc_cli.data.dsac_layout import looks_like_dsac, read_dsac
 from reloc_cli.data.frame import Frame
-from reloc_cli.data.options import ReaderOptions
+from reloc_cli.data.options import FORMATS, ReaderOptions
 from reloc_cli.data.sevenscenes import looks_like_7scenes, read_7scenes
 from reloc_cli.errors import ConfigError, InputError
-
-FORMATS = ("auto", "7scenes", "cambridge", "colmap", "dsac")
-
 
 _READERS: dict[str, Callable[[Path, ReaderOptions], list[Frame]]] = {
     "7scenes": read_7scenes,

@@ -24,6 +24,7 @@ import pycolmap
 from reloc_cli.data.files import image_size
 from reloc_cli.data.frame import Frame
 from reloc_cli.geometry import camera_center, invert_rigid, scale_intrinsics
+from reloc_cli.scene.options import MATCHERS, ColmapOptions
 
 ProgressFn = Callable[[str, int, int], None]
 """progress(stage, done, total): called as a stage advances."""
@@ -48,41 +49,6 @@ def database(path: Path) -> Iterator[pycolmap.Database]:
         yield db
     finally:
         db.close()
-
-
-@dataclass(frozen=True)
-class ColmapOptions:
-    """Options of the COLMAP stages (all recorded in the scene file's provenance).
-
-    matcher: sequential, spatial, exhaustive, or auto (exhaustive for at most
-        ``exhaustive_max_frames`` training frames, else sequential + spatial).
-    num_threads: CPU threads for SIFT, matching and triangulation.
-    max_num_features: SIFT keypoints kept per image.
-    first_octave: SIFT's first octave: -1 also detects on the image upsampled 2x
-        (COLMAP's default: more features for more time), 0 does not;
-        None: -1 for images under 640x480 pixels, 0 from there on.
-    sequential_overlap: each image is matched to this many next images in name
-        order (plus COLMAP's quadratic overlap: i + 2^k).
-    spatial_neighbours / spatial_max_distance_m: spatial matching pairs each image
-        with up to this many nearest camera centres within this distance.
-    min_tri_angle_deg: smallest triangulation angle COLMAP accepts.
-    peak_threshold: SIFT's detection threshold on the difference-of-Gaussians peak; lower
-        finds more (weaker) keypoints; None: COLMAP's default (0.0067).
-    """
-
-    matcher: str = "auto"
-    num_threads: int = 2
-    max_num_features: int = 4096
-    first_octave: int | None = None
-    sequential_overlap: int = 5
-    spatial_neighbours: int = 20
-    spatial_max_distance_m: float = 100.0
-    exhaustive_max_frames: int = 30
-    min_tri_angle_deg: float = 1.5
-    peak_threshold: float | None = None
-
-
-MATCHERS = ("auto", "sequential", "spatial", "exhaustive")
 
 
 def resolve_matchers(options: ColmapOptions, num_frames: int) -> list[str]:

@@ -31,8 +31,9 @@ import pycolmap
 from reloc_cli.data.frame import Frame
 from reloc_cli.errors import InputError
 from reloc_cli.scene import colmap_steps as steps
-from reloc_cli.scene.colmap_steps import ColmapOptions, ProgressFn
+from reloc_cli.scene.colmap_steps import ProgressFn
 from reloc_cli.scene.covis_model import tracks_from_reconstruction
+from reloc_cli.scene.options import ColmapOptions
 from reloc_cli.scene.tracks import Tracks
 from reloc_cli.stage_cache import StageCache as _Fingerprints
 from reloc_cli.stage_cache import digest as _digest

@@ -29,7 +29,6 @@ size per scene file).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -37,8 +36,8 @@ import torch.nn.functional as F
 
 from reloc_cli.data.frame import Frame
 from reloc_cli.data.images import gray_at
-from reloc_cli.errors import ConfigError
 from reloc_cli.scene.data import CovisibilityTable, DenseDepth
+from reloc_cli.scene.options import DenseOptions
 
 WINDOW = 7
 MIN_SCORE = 0.5
@@ -49,25 +48,6 @@ REPROJECTION_AGREEMENT_PX = 1.0
 # 20 cm at hololens-cafe's 2.4 m), optical axes within 30 degrees
 BASELINE_MIN, BASELINE_MAX, BASELINE_BEST = 0.017, 0.25, 0.083
 MAX_AXIS_ANGLE_DEG = 30.0
-
-
-@dataclass(frozen=True)
-class DenseOptions:
-    """Chosen on hololens-cafe's validation split (benchmarks/photo_refine.py): 32
-    planes and 4 neighbours refined as many validation frames as 64 and 6, in 40%
-    of the time."""
-
-    scale: float = 0.5
-    planes: int = 32
-    neighbours: int = 4
-
-    def __post_init__(self) -> None:
-        if not 0 < self.scale <= 1:
-            raise ConfigError(f"dense scale must be in (0, 1], got {self.scale}")
-        if self.planes < 8:
-            raise ConfigError(f"dense planes must be >= 8, got {self.planes}")
-        if self.neighbours < 2:
-            raise ConfigError(f"dense neighbours must be >= 2, got {self.neighbours}")
 
 
 def _box(x_N1HW: torch.Tensor) -> torch.Tensor:

@@ -20,98 +20,18 @@ import pycolmap
 from reloc_cli import __version__
 from reloc_cli.data.frame import Frame
 from reloc_cli.data.map_dataset import UNITS_ARBITRARY, dataset_units
-from reloc_cli.data.read import FORMATS, ReaderOptions, detect_format, read_dataset
+from reloc_cli.data.read import detect_format, read_dataset
 from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.progress import SILENT, ProgressSink
 from reloc_cli.scene import preflight
-from reloc_cli.scene.colmap_steps import MATCHERS, ColmapOptions
 from reloc_cli.scene.covis_colmap import colmap_tracks
 from reloc_cli.scene.covis_model import model_tracks
 from reloc_cli.scene.data import SceneData
-from reloc_cli.scene.dense import DenseOptions, dense_depth
+from reloc_cli.scene.dense import dense_depth
 from reloc_cli.scene.io import save_scene
 from reloc_cli.scene.neighbours import build_neighbours
-from reloc_cli.scene.tracks import (
-    DEFAULT_MAX_OBSERVATIONS,
-    DEFAULT_MAX_REPROJ_ERROR_PX,
-    Tracks,
-    TrackStats,
-    covis_from_tracks,
-)
-
-COVIS_SOURCES = ("colmap", "model", "none")
-
-
-@dataclass(frozen=True)
-class PrepareConfig:
-    """Options of ``prepare_scene``.
-
-    dataset: the dataset folder; format: its layout (``FORMATS``, 'auto' detects).
-    out: the scene file to write (replaced atomically if it is a scene file; another
-        existing file only with ``overwrite``, a file of the dataset never).
-    covis: 'colmap' (SIFT + matching + triangulation with the known poses),
-        'model' (tracks of an existing COLMAP model or .nvm), 'none'.
-    model_path: the model for covis='model' (default: found in the dataset folder).
-    neighbours: max frame-index distance of photometric neighbours.
-    workdir: COLMAP database and model (default: ``<out stem>.colmap`` beside out);
-        reused when inputs and options are unchanged.
-    overwrite: discard the work folder and rebuild everything; also allows replacing an
-        existing ``out`` that is not a scene file.
-    max_train_frames: keep only the first N training frames (in (sequence, index)
-        order); None keeps all. For quick runs and tests.
-    max_reproj_error_px: observations further than this from the projection of their
-        point with the frame's pose are dropped.
-    max_observations: observations kept per keypoint, spread evenly along its track
-        (None: all). Bounds the file for long video tracks.
-    dense: compute the training frames' plane-sweep depth (``scene.dense``, stage
-        ``dense``) that `localize` aligns queries to; needs co-visibility (its depth
-        range comes from the triangulated points).
-    """
-
-    dataset: Path
-    out: Path
-    format: str = "auto"
-    covis: str = "colmap"
-    model_path: Path | None = None
-    neighbours: int = 10
-    workdir: Path | None = None
-    overwrite: bool = False
-    reader: ReaderOptions = field(default_factory=ReaderOptions)
-    colmap: ColmapOptions = field(default_factory=ColmapOptions)
-    max_train_frames: int | None = None
-    max_reproj_error_px: float = DEFAULT_MAX_REPROJ_ERROR_PX
-    max_observations: int | None = DEFAULT_MAX_OBSERVATIONS
-    dense: bool = True
-    dense_options: DenseOptions = field(default_factory=DenseOptions)
-
-    def __post_init__(self) -> None:
-        if self.format not in FORMATS:
-            raise ConfigError(
-                f"unknown --format {self.format!r}; choose one of {', '.join(FORMATS)}"
-            )
-        if self.covis not in COVIS_SOURCES:
-            raise ConfigError(
-                f"unknown --covis {self.covis!r}; choose one of {', '.join(COVIS_SOURCES)}"
-            )
-        if self.colmap.matcher not in MATCHERS:
-            raise ConfigError(
-                f"unknown --matcher {self.colmap.matcher!r}; choose one of {', '.join(MATCHERS)}"
-            )
-        if self.neighbours < 0:
-            raise ConfigError(f"--neighbours must be >= 0, got {self.neighbours}")
-        if self.max_train_frames is not None and self.max_train_frames < 1:
-            raise ConfigError(f"max_train_frames must be >= 1, got {self.max_train_frames}")
-        if self.max_observations is not None and self.max_observations < 1:
-            raise ConfigError(f"--max-observations must be >= 1, got {self.max_observations}")
-        if not self.max_reproj_error_px > 0:
-            raise ConfigError(f"max_reproj_error_px must be > 0, got {self.max_reproj_error_px}")
-        if self.colmap.num_threads < 1:
-            raise ConfigError(f"num_threads must be >= 1, got {self.colmap.num_threads}")
-
-    @property
-    def resolved_workdir(self) -> Path:
-        out = Path(self.out)
-        return Path(self.workdir) if self.workdir is not None else out.parent / f"{out.stem}.colmap"
+from reloc_cli.scene.options import PrepareConfig
+from reloc_cli.scene.tracks import Tracks, TrackStats, covis_from_tracks
 
 
 @dataclass(frozen=True)

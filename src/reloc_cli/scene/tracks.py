@@ -17,22 +17,7 @@ import numpy as np
 from reloc_cli.data.frame import Frame
 from reloc_cli.geometry import invert_rigid, project
 from reloc_cli.scene.data import CovisibilityTable
-
-DEFAULT_MAX_REPROJ_ERROR_PX = 4.0
-"""Observations reprojecting further than this from their keypoint are dropped.
-
-COLMAP's own triangulator merges and completes tracks at 4 px; the same bound
-here catches observations a model's poses (or a pixel convention) disagree with.
-"""
-
-
-DEFAULT_MAX_OBSERVATIONS = 32
-"""Observations kept per keypoint, spread evenly along its track (None: all).
-
-The multi-view loss uses one randomly chosen other view per keypoint and step
-(paper, Sec. 4); long video tracks (7-Scenes: a point seen in hundreds of frames)
-would otherwise make the file grow with the square of the track length.
-"""
+from reloc_cli.scene.options import DEFAULT_MAX_OBSERVATIONS, DEFAULT_MAX_REPROJ_ERROR_PX
 
 
 @dataclass(frozen=True)
