@@ -10,8 +10,8 @@ from rich.table import Table
 
 from reloc_cli.cli.common import err_console
 from reloc_cli.errors import RelocError
+from reloc_cli.evaluation import plots
 from reloc_cli.evaluation.curves import write_training_curves
-from reloc_cli.evaluation.plots import INSTALL_HINT, matplotlib_available
 from reloc_cli.training.run_folder import RunFolder
 
 if TYPE_CHECKING:
@@ -102,11 +102,11 @@ def curves_writer(run_dir: Path, enabled: bool = True) -> Callable[[int], None] 
         nonlocal failed
         if failed:
             return
-        if not matplotlib_available():
+        if not plots.matplotlib_available():
             failed = True
             err_console.print(
                 f"note: no {RunFolder(run_dir).curves_file}: it needs matplotlib, which is not "
-                f"installed: {INSTALL_HINT} (--no-plots silences this)",
+                f"installed: {plots.INSTALL_HINT} (--no-plots silences this)",
                 markup=False,
                 highlight=False,
                 soft_wrap=True,
