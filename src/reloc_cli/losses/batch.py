@@ -43,6 +43,18 @@ class MultiViewTargets:
 
 
 @dataclass
+class PointTargets:
+    """3D points with their pixels in one sample (the warm starts' targets).
+
+    xy_N2: (N, 2) pixels in this (resized, shifted, cropped) input image.
+    world_N3: (N, 3) world points, metres.
+    """
+
+    xy_N2: torch.Tensor
+    world_N3: torch.Tensor
+
+
+@dataclass
 class PhotometricTargets:
     """A neighbouring frame for the photometric loss (Eq. 5-7), at output resolution.
 
@@ -68,6 +80,8 @@ class TrainBatch:
     multiview: per-sample MultiViewTargets (None when the loss has no multi term
         or the frame has no co-visibility).
     photometric: PhotometricTargets (None when the loss has no photo term).
+    points: per-sample PointTargets of the dense warm start (None when off, or for a
+        sample whose frame has no dense depth).
     """
 
     image_B3HW: torch.Tensor
@@ -75,3 +89,4 @@ class TrainBatch:
     cam_from_world_B44: torch.Tensor
     multiview: list[MultiViewTargets | None] | None = None
     photometric: PhotometricTargets | None = None
+    points: list[PointTargets | None] | None = None

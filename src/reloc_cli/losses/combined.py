@@ -29,7 +29,7 @@ from torch import Tensor
 from reloc_cli.errors import ConfigError
 from reloc_cli.grid import OUTPUT_STRIDE, cell_centres_pixels
 from reloc_cli.losses.batch import TrainBatch
-from reloc_cli.losses.multiview import multiview_terms, triangulated_term
+from reloc_cli.losses.multiview import multiview_terms, point_term, triangulated_term
 from reloc_cli.losses.options import LossOptions
 from reloc_cli.losses.photometric import photometric_loss
 from reloc_cli.losses.reprojection import (
@@ -172,6 +172,15 @@ def tri_term(s: LossStep) -> Tensor:
     ).mean()
 
 
+def depth_term(s: LossStep) -> Tensor:
+    """The dense warm start: per sample, the 3D distance between the prediction at each
+    dense point inside it and the point (metres), summed over the h w cells."""
+    points = s.batch.points
+    if points is None or len(points) != s.pred_world_B3hw.shape[0]:
+        raise ValueError("a dense warm start needs batch.points with one entry per sample")
+    return torch.stack([point_term(s.pred_world_B3hw[b], p) for b, p in enumerate(points)]).mean()
+
+
 def photo_term(s: LossStep) -> Tensor:
     if s.batch.photometric is None:
         raise ValueError("a +photo loss needs batch.photometric")
@@ -211,7 +220,7 @@ def compute_loss(
     _check_shapes(pred_world_B3hw, batch)
     if stage not in STAGES:
         raise ValueError(f"stage must be 'init', 'warm' or 'main', got {stage!r}")
-    if not has_stage(spec, stage):
+    if not has_stage(spec, options, stage):
         raise ValueError(f"loss {spec} has no {stage} stage")
     if options.proxy_depth == "auto":
         raise ValueError("proxy_depth 'auto' must be set from the scene first (for_scene)")
@@ -219,7 +228,7 @@ def compute_loss(
     step = LossStep(spec, pred_world_B3hw, batch, options)
     terms: dict[str, Tensor] = {}
     total: Tensor | None = None
-    for term in active_terms(spec, stage):
+    for term in active_terms(spec, options, stage):
         value = terms[term.metric] = term_function(term)(step)
         weight = term.weight_in(options)
         part = value if term.weight is None else weight * value

@@ -41,7 +41,7 @@ from reloc_cli.grid import (
     pixel_cells,
     pixels_inside,
 )
-from reloc_cli.losses.batch import MultiViewTargets
+from reloc_cli.losses.batch import MultiViewTargets, PointTargets
 from reloc_cli.losses.reprojection import angle_loss, transform_points, with_proxy_depth
 
 
@@ -128,17 +128,26 @@ def triangulated_term(pred_world_3hw: Tensor, targets: MultiViewTargets | None) 
     their poses. Unlike the angle terms, its gradient does not fade when a prediction
     has run far along its ray, which is where single-view training sends depth first.
     """
+    if targets is None or targets.point_world_K3 is None:
+        return pred_world_3hw.new_zeros(())
+    return point_term(pred_world_3hw, PointTargets(targets.kp_xy_K2, targets.point_world_K3))
+
+
+def point_term(pred_world_3hw: Tensor, targets: PointTargets | None) -> Tensor:
+    """Sum of ||y_k - X_k|| over the target points inside the image / (h*w), metres:
+    y_k is the prediction sampled bilinearly at the point's pixel (``sample_at_keypoints``),
+    X_k its world point (the warm starts' terms, not in the paper)."""
     _, h, w = pred_world_3hw.shape
     zero = pred_world_3hw.new_zeros(())
-    if targets is None or targets.point_world_K3 is None or targets.kp_xy_K2.shape[0] == 0:
+    if targets is None or targets.xy_N2.shape[0] == 0:
         return zero
-    inside = pixels_inside(targets.kp_xy_K2, h, w)
+    inside = pixels_inside(targets.xy_N2, h, w)
     if not bool(inside.any()):
         return zero
-    kp_xy = targets.kp_xy_K2[inside].to(pred_world_3hw.dtype)
-    pred_kp_world_K3 = sample_at_keypoints(pred_world_3hw, kp_xy)
-    points = targets.point_world_K3[inside].to(pred_world_3hw.dtype)
-    return (pred_kp_world_K3 - points).norm(dim=1).sum() / (h * w)
+    xy = targets.xy_N2[inside].to(pred_world_3hw.dtype)
+    pred_world_N3 = sample_at_keypoints(pred_world_3hw, xy)
+    points = targets.world_N3[inside].to(pred_world_3hw.dtype)
+    return (pred_world_N3 - points).norm(dim=1).sum() / (h * w)
 
 
 def multiview_loss(

@@ -88,6 +88,14 @@ class LossOptions:
     lambda_tri: float = option(
         1000.0, "Weight of the warm start's 3D distance, pixels per metre.", check=non_negative
     )
+    lambda_depth: float = option(
+        0.0,
+        "Dense warm start (not in the paper; prepare's plane-sweep depth of the training "
+        "frames, computed from their images and poses, as supervision): for the first "
+        "--warm-iterations steps of an ang loss, this weight times the 3D distance between "
+        "the predictions and the swept points, pixels per metre (0: off).",
+        check=non_negative,
+    )
     photo_alpha: float = option(0.85, "Eq. 6's SSIM weight.", check=between(0, 1), cli=False)
     min_depth: float = option(
         0.1,

@@ -39,7 +39,8 @@ class Term:
 
     name: its name in a loss spec (``init`` in ``rep+init``) and in the plan.
     role: ``base`` (a spec has exactly one), ``extra`` (added by name) or ``implied``
-        (on whenever the terms in ``needs`` are: the warm start, whose steps an option sets).
+        (on whenever the terms in ``needs`` are and its weight is not 0: the warm
+        start's terms, whose steps an option sets).
     needs: extra: the bases it combines with; implied: the names that switch it on.
     what: one line for config.json, the report and the --loss help.
     metric: its name in metrics.jsonl (``single`` for the base, whichever it is).
@@ -57,15 +58,15 @@ class Term:
     metric: str = ""
     stages: frozenset[str] = _AFTER_INIT
     weight: str | None = None
-    reads: Literal["multiview", "photometric"] | None = None
+    reads: Literal["multiview", "photometric", "points"] | None = None
 
     def __post_init__(self) -> None:
         if not self.metric:
             object.__setattr__(self, "metric", self.name)
 
-    def applies(self, spec: LossSpec) -> bool:
+    def applies(self, spec: LossSpec, options: LossOptions) -> bool:
         if self.role == "implied":
-            return all(name in spec for name in self.needs)
+            return all(name in spec for name in self.needs) and self.weight_in(options) != 0
         return self.name in spec
 
     def weight_in(self, options: LossOptions) -> float:
@@ -84,6 +85,9 @@ TERMS: tuple[Term, ...] = (
     Term("tri", "implied", "triangulated warm start (sparse SfM points; not in the paper)",
          f"{_C}:tri_term", needs=("multi",), stages=frozenset({"warm"}), weight="lambda_tri",
          reads="multiview"),
+    Term("depth", "implied", "dense warm start (prepare's plane-sweep depth of the training "
+         "frames, from their images and poses; not in the paper)", f"{_C}:depth_term",
+         needs=("ang",), stages=frozenset({"warm"}), weight="lambda_depth", reads="points"),
     Term("photo", "extra", "photometric (Eq. 5-7)", f"{_C}:photo_term", needs=("ang",),
          weight="lambda_photo", reads="photometric"),
 )  # fmt: skip
@@ -112,9 +116,10 @@ class LossSpec:
         (base,) = (t.name for t in _BASES if t.name in self.names)
         return base
 
-    def reads(self, field: str) -> bool:
-        """Whether a term of this spec needs the batch's ``field`` (multiview, photometric)."""
-        return any(t.reads == field and t.applies(self) for t in TERMS)
+    def reads(self, field: str, options: LossOptions) -> bool:
+        """Whether a term of this spec needs the batch's ``field`` (multiview,
+        photometric, points)."""
+        return any(t.reads == field and t.applies(self, options) for t in TERMS)
 
     def __str__(self) -> str:
         """The canonical spelling: the base, then the extras in table order."""
@@ -160,14 +165,14 @@ def parse_loss_spec(text: str) -> LossSpec:
     raise ConfigError(f"unknown loss spec {text!r}; valid specs: {', '.join(LOSS_SPECS)}")
 
 
-def active_terms(spec: LossSpec, stage: str) -> list[Term]:
+def active_terms(spec: LossSpec, options: LossOptions, stage: str) -> list[Term]:
     """The entries of ``TERMS`` that ``spec`` trains with in ``stage``."""
-    return [t for t in TERMS if stage in t.stages and t.applies(spec)]
+    return [t for t in TERMS if stage in t.stages and t.applies(spec, options)]
 
 
-def has_stage(spec: LossSpec, stage: str) -> bool:
+def has_stage(spec: LossSpec, options: LossOptions, stage: str) -> bool:
     """'main' always; 'init' / 'warm' when a term of ``spec`` is active in that stage alone."""
-    return stage == "main" or any(t.stages == {stage} and t.applies(spec) for t in TERMS)
+    return stage == "main" or any(t.stages == {stage} and t.applies(spec, options) for t in TERMS)
 
 
 @dataclass(frozen=True)
@@ -217,24 +222,27 @@ class LossPlan:
 
     @classmethod
     def build(cls, spec: LossSpec, options: LossOptions, iterations: int) -> LossPlan:
-        init_end = cls.init_steps(options, iterations) if has_stage(spec, "init") else 0
-        warm = options.warm_iterations if has_stage(spec, "warm") else 0
+        init_end = cls.init_steps(options, iterations) if has_stage(spec, options, "init") else 0
+        warm = options.warm_iterations if has_stage(spec, options, "warm") else 0
         return cls(spec, options, iterations, init_end, max(init_end, min(warm, iterations)))
 
     def stage(self, at: float) -> Stage:
         """The stage at ``at``, a fraction of the run (steps, or the time budget)."""
-        if has_stage(self.spec, "init") and at < self.init_end / self.iterations:
+        if has_stage(self.spec, self.options, "init") and at < self.init_end / self.iterations:
             return "init"
-        if has_stage(self.spec, "warm") and at < self.options.warm_iterations / self.iterations:
+        if (
+            has_stage(self.spec, self.options, "warm")
+            and at < self.options.warm_iterations / self.iterations
+        ):
             return "warm"
         return "main"
 
     def _windows(self) -> dict[str, tuple[int, int]]:
         """The stages this run has, each as steps [first, last)."""
         windows = {"main": (self.warm_end, self.iterations)}
-        if has_stage(self.spec, "init"):
+        if has_stage(self.spec, self.options, "init"):
             windows["init"] = (0, self.init_end)
-        if has_stage(self.spec, "warm") and self.options.warm_iterations > 0:
+        if has_stage(self.spec, self.options, "warm") and self.options.warm_iterations > 0:
             windows["warm"] = (self.init_end, self.warm_end)
         return windows
 
@@ -245,7 +253,7 @@ class LossPlan:
         planned = []
         for term in TERMS:
             spans = [windows[s] for s in STAGES if s in term.stages and s in windows]
-            if spans and term.applies(self.spec):
+            if spans and term.applies(self.spec, self.options):
                 first, last = min(a for a, _ in spans), max(b for _, b in spans)
                 what = describe(term, self.spec, self.options)
                 planned.append(

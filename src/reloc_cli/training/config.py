@@ -133,10 +133,16 @@ class TrainConfig:
         if recipe not in RECIPES:
             raise ConfigError(f"unknown recipe {recipe!r}; choose one of {', '.join(RECIPES)}")
         given = {"model": model, "sampler": sampler, "losses": losses, "optim": optim, "run": run}
-        for name, cls in GROUPS.items():
+        for name in ("losses", *(g for g in GROUPS if g != "losses")):  # the sampler reads it
+            cls = GROUPS[name]
             changes = {k: v for k, v in options.items() if OPTION_GROUPS[k] == name}
             if cls is SamplerOptions:
-                changes.update(multi=spec.reads("multiview"), photo=spec.reads("photometric"))
+                built = {f: spec.reads(f, self.losses) for f in ("multiview", "photometric")}
+                changes.update(
+                    multi=built["multiview"],
+                    photo=built["photometric"],
+                    points=spec.reads("points", self.losses),
+                )
             group = given[name]
             group = cls(**changes) if group is None else dataclasses.replace(group, **changes)
             object.__setattr__(self, name, group)

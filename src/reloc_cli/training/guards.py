@@ -44,6 +44,7 @@ def before_training(
     if not config.run.resume:
         check_new_run_files(Path(config.out_dir))
     check_covisibility(config, spec, scene)
+    check_dense_depth(config, spec, scene)
     check_memory(config, spec, scene, device)
 
 
@@ -112,7 +113,7 @@ def check_new_run_files(run_dir: Path) -> None:
 
 def check_covisibility(config: TrainConfig, spec: LossSpec, scene: SceneData) -> None:
     """A +multi loss needs keypoints with co-visibility in the training frames."""
-    if not spec.reads("multiview"):
+    if not spec.reads("multiview", config.losses):
         return
     train = scene.split_indices("train")
     per_frame = np.diff(np.asarray(scene.covis.kp_offsets_F1))
@@ -123,6 +124,18 @@ def check_covisibility(config: TrainConfig, spec: LossSpec, scene: SceneData) ->
             f"--loss {config.loss} needs co-visibility, but the scene {config.scene_path} has "
             f"none (prepared with --covis {source}): re-run `reloc prepare` with --covis colmap "
             f"or --covis model, or train a loss without +multi"
+        )
+
+
+def check_dense_depth(config: TrainConfig, spec: LossSpec, scene: SceneData) -> None:
+    """The dense warm start needs the plane-sweep depth of `prepare --dense`."""
+    if not spec.reads("points", config.losses):
+        return
+    if scene.dense is None or len(scene.dense.frames_F) == 0:
+        raise ConfigError(
+            f"--lambda-depth {config.losses.lambda_depth:g} needs the training frames' dense "
+            f"depth, but the scene {config.scene_path} has none: re-run `reloc prepare` with "
+            "--dense, or pass --lambda-depth 0"
         )
 
 
@@ -168,7 +181,7 @@ def training_memory_bytes(config: TrainConfig, spec: LossSpec, scene: SceneData)
     sampler, arch = config.sampler, config.model.arch
     width, height = input_size(first.width, first.height, sampler.image_height)
     images = len(train) * 3 * height * width  # uint8
-    if spec.reads("photometric"):
+    if spec.reads("photometric", config.losses):
         images += len(train) * 3 * (height // 8) * (width // 8) * 4
     sample_w, sample_h = sampler.crop_size if sampler.crop_size is not None else (width, height)
     batch = sampler.batch_size * sampler.crops_per_frame

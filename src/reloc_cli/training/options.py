@@ -113,6 +113,8 @@ class SamplerOptions:
     """Hand on co-visibility targets (a loss term reads ``multiview``; set from --loss)."""
     photo: bool = option(False, derived=True)
     """Hand on photometric neighbours (a loss term reads ``photometric``; set from --loss)."""
+    points: bool = option(False, derived=True)
+    """Hand on the dense warm start's points (a loss term reads ``points``)."""
 
     def __post_init__(self) -> None:
         settle(self)

@@ -98,6 +98,8 @@ class FrameSampler(FrameTensors):
             self.load_covis(scene, self.held_out)
         else:
             self.covis = None
+        if options.points and self.points is None:
+            self.load_points(scene)
         self.neighbours = (
             neighbour_positions(scene, self.train_index, self.held_out) if options.photo else None
         )

@@ -24,9 +24,10 @@ from reloc_cli.data.images import load_frame_rgb
 from reloc_cli.errors import ConfigError
 from reloc_cli.geometry import scale_intrinsics
 from reloc_cli.grid import OUTPUT_STRIDE, input_size, pixels_inside
-from reloc_cli.losses.batch import MultiViewTargets, PhotometricTargets, TrainBatch
+from reloc_cli.losses.batch import MultiViewTargets, PhotometricTargets, PointTargets, TrainBatch
 from reloc_cli.scene.data import SceneData
 from reloc_cli.training.augment import zoom_and_roll
+from reloc_cli.training.dense_targets import frame_points, points_in_sample
 from reloc_cli.training.options import SamplerOptions
 from reloc_cli.training.sampler_plan import SamplePlan, Window
 
@@ -66,6 +67,7 @@ class FrameTensors:
         self._load_images(scene, on_frame_loaded)
         self._load_cameras(scene)
         self.covis: list[_FrameCovis | None] | None = None
+        self.points: list[PointTargets | None] | None = None
 
     @property
     def samples_per_step(self) -> int:
@@ -181,6 +183,19 @@ class FrameTensors:
             )
         self.covis = out
 
+    def load_points(self, scene: SceneData) -> None:
+        """``points``: per training frame the dense warm start's points
+        (``training.dense_targets``), or None for a frame without a depth map."""
+        self.points = frame_points(scene, self.train_index, (self.width, self.height), self.device)
+
+    def _points(
+        self, i: int, to_sample: tuple[int, int] | torch.Tensor, size: tuple[int, int] | None = None
+    ) -> PointTargets | None:
+        """Frame ``i``'s dense points in a sample (``to_sample`` as for ``_multiview``)."""
+        if self.points is None:
+            raise RuntimeError("dense points asked for, but the sampler has none")
+        return points_in_sample(self.points[i], to_sample, size or self.sample_size)
+
     # ---- batch assembly ---------------------------------------------------------
 
     def _shifted(self, i: int, dx: int, dy: int) -> torch.Tensor:
@@ -202,7 +217,7 @@ class FrameTensors:
         zoom and roll drawn from ``plan``; ``neighbours``: the photometric ones per frame."""
         o = self.options
         cw, ch = self.sample_size
-        images, Ks, cams, multis, done = [], [], [], [], []
+        images, Ks, cams, multis, points, done = [], [], [], [], [], []
         shifted, key = self.images_F3HW[0], None
         for w in windows:
             i = w.frame
@@ -222,11 +237,15 @@ class FrameTensors:
                 cams.append(view.cam_from_cam_44.to(self.device) @ self.cam_from_world_F44[i])
                 if o.multi:
                     multis.append(self._multiview(i, view.frame_to_sample_33, plan))
+                if o.points:
+                    points.append(self._points(i, view.frame_to_sample_33))
             else:
                 images.append(shifted[:, w.y0 : w.y0 + ch, w.x0 : w.x0 + cw])
                 cams.append(self.cam_from_world_F44[i])
                 if o.multi:
                     multis.append(self._multiview(i, (w.dx - w.x0, w.dy - w.y0), plan))
+                if o.points:
+                    points.append(self._points(i, (w.dx - w.x0, w.dy - w.y0)))
             Ks.append(K)
             done.append(w)
         image_B3HW = torch.stack(images).float().div_(255.0)
@@ -235,6 +254,7 @@ class FrameTensors:
             K_B33=torch.stack(Ks),
             cam_from_world_B44=torch.stack(cams),
             multiview=multis if o.multi else None,
+            points=points if o.points else None,
         )
         if o.photo:
             batch.photometric = self._photometric(image_B3HW, done, plan, neighbours)
@@ -250,7 +270,7 @@ class FrameTensors:
         """Whole frames (no crop), frame ``frames[b]`` shifted by ``shifts[b]`` = (dx, dy),
         with the targets the options ask for (their draws from ``plan``)."""
         o = self.options
-        images, Ks, multis = [], [], []
+        images, Ks, multis, points = [], [], [], []
         for i, (dx, dy) in zip(frames, shifts, strict=True):
             images.append(self._shifted(i, dx, dy))
             K = self.K_F33[i].clone()
@@ -259,6 +279,8 @@ class FrameTensors:
             Ks.append(K)
             if o.multi:
                 multis.append(self._multiview(i, (dx, dy), plan, (self.width, self.height)))
+            if o.points:
+                points.append(self._points(i, (dx, dy), (self.width, self.height)))
         image_B3HW = torch.stack(images).float().div_(255.0)
         index = torch.as_tensor(frames, dtype=torch.int64, device=self.cam_from_world_F44.device)
         batch = TrainBatch(
@@ -266,6 +288,7 @@ class FrameTensors:
             K_B33=torch.stack(Ks),
             cam_from_world_B44=self.cam_from_world_F44[index],
             multiview=multis if o.multi else None,
+            points=points if o.points else None,
         )
         if o.photo:
             windows = [Window(i, 0, 0, 0, 0) for i in frames]
