@@ -24,11 +24,19 @@ from reloc_cli.errors import SceneFileError
 from reloc_cli.scene import schema as S
 from reloc_cli.scene.data import CovisibilityTable, DenseDepth, SceneData
 
+_COMPRESS_FROM = 4096
+"""Datasets of at least this many elements are stored compressed (lossless: HDF5's
+byte shuffle and gzip; depth maps that the sweep left mostly empty shrink most)."""
+
 
 def _dataset(group: h5py.Group, name: str, data: np.ndarray) -> None:
     """A dataset with its fletcher32 checksum (HDF5 verifies it on every read)."""
     data = np.asarray(data)
-    group.create_dataset(name, data=data, fletcher32=True, chunks=True if data.ndim else None)
+    packed = {"shuffle": True, "compression": "gzip", "compression_opts": 4}
+    group.create_dataset(
+        name, data=data, fletcher32=True, chunks=True if data.ndim else None,
+        **(packed if data.size >= _COMPRESS_FROM else {}),
+    )  # fmt: skip
 
 
 def _relative(path: Path, root: Path) -> str:
