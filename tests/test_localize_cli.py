@@ -117,14 +117,17 @@ def test_undecodable_image(tmp_path, run_dir):
     bad.write_bytes(b"this is not an image")
     result = invoke(bad, "--model", run_dir, "--out", tmp_path / "p.txt", "--focal", "260")
     assert_one_line_error(result, "bad.png", "decode")
-    # A valid PNG header over a broken body decodes only at localize time.
+    # A valid PNG header over a broken body decodes only at localize time: that image
+    # is written as failed, the others are localized (tests/test_bad_input_localize.py).
     good = make_images(tmp_path / "img2", 1, K)[0]
     broken = tmp_path / "img2" / "broken.png"
     broken.write_bytes(good.path.read_bytes()[:40])
     stand_in = Loaders(model=lambda p, d: stand_in_model([good]))
     result = invoke(tmp_path / "img2", "--model", run_dir, "--out", tmp_path / "p.txt",
                     "--focal", "260", loaders=stand_in)  # fmt: skip
-    assert_one_line_error(result, "broken.png", "decode")
+    assert result.exit_code == 0, result.output
+    status = {r.name: r.status for r in read_pose_file(tmp_path / "p.txt")}
+    assert status == {"broken.png": "failed:unreadable-image", good.path.name: "ok"}
 
 
 def _scene(tmp_path: Path) -> Path:

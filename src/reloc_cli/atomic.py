@@ -89,6 +89,16 @@ def _final_mode(target: Path) -> int:
         return 0o666 & ~_umask()
 
 
+def folder_mode(target: str | Path) -> int:
+    """The mode a folder built under a temporary name (``tempfile.mkdtemp``: 0700) gets
+    before it is renamed to ``target``: the replaced folder's, else what ``mkdir``
+    would give (0777 less the umask)."""
+    try:
+        return stat.S_IMODE(Path(target).stat().st_mode)
+    except OSError:
+        return 0o777 & ~_umask()
+
+
 def _fsync(path: Path) -> None:
     """Flush a finished temporary to disk, so that errors the OS defers surface before
     the rename (and the rename never replaces a good file with an empty one)."""

@@ -16,6 +16,7 @@ file the user did not mean to lose. The rules (docs/reliability.md):
 from __future__ import annotations
 
 import os
+import shutil
 import tempfile
 from collections.abc import Callable, Iterable
 from pathlib import Path
@@ -67,6 +68,39 @@ def is_within(path: Path, folder: Path) -> bool:
     return True
 
 
+def refuse_inputs(out: Path, option: str, inputs: Iterable[tuple[str, Path | None]]) -> None:
+    """Refuse ``out`` when it is one of the command's ``inputs`` ((role, path) pairs),
+    ``--overwrite`` or not: an output never replaces what the same command reads.
+    The one line names both: the option with its path, and the input's role (with
+    its own spelling of the path where that differs)."""
+    for role, path in inputs:
+        if path is not None and same_file(out, path):
+            spelled = "" if str(path) == str(out) else f" {path}"
+            raise OutputError(
+                f"{option} {out} is the {role}{spelled} this command reads; choose another file"
+            )
+
+
+def refuse_input_folders(
+    out: Path,
+    option: str,
+    input_folders: Iterable[tuple[str, Path | None]],
+    own: Callable[[Path], bool] | None = None,
+) -> None:
+    """Refuse an existing ``out`` inside one of ``input_folders`` ((role, folder) whose
+    files are all inputs: a dataset), ``--overwrite`` or not, unless ``own`` says it is
+    a file of the command's own output type."""
+    out = Path(out)
+    if not out.exists():
+        return
+    for role, folder in input_folders:
+        if folder is not None and is_within(out, folder) and not (own and own(out)):
+            raise OutputError(
+                f"{option} {out} is a file of the {role} ({describe(out)}); "
+                "choose a file that is not part of it"
+            )
+
+
 def check_output_file(
     out: Path,
     option: str,
@@ -89,18 +123,9 @@ def check_output_file(
     out = Path(out)
     if out.is_dir():
         raise OutputError(f"{option} {out} is a folder; give a file name")
-    for role, path in inputs:
-        if path is not None and same_file(out, path):
-            raise OutputError(
-                f"{option} {out} is the {role} this command reads; choose another file"
-            )
+    refuse_inputs(out, option, inputs)
+    refuse_input_folders(out, option, input_folders, own)
     if out.exists():
-        for role, folder in input_folders:
-            if folder is not None and is_within(out, folder) and not (own and own(out)):
-                raise OutputError(
-                    f"{option} {out} is a file of the {role} ({describe(out)}); "
-                    "choose a file that is not part of it"
-                )
         if own is not None and not own(out) and not overwrite:
             raise OutputError(
                 f"{option} {out} exists and is not a {own_name} ({describe(out)}); "
@@ -115,3 +140,28 @@ def check_output_folder(folder: Path, option: str) -> None:
     if folder.exists() and not folder.is_dir():
         raise OutputError(f"{option} {folder} is a file, expected a folder")
     probe_folder(folder, folder)
+
+
+def free_bytes(folder: Path) -> int | None:
+    """Free bytes on the file system of ``folder`` (or its nearest existing parent);
+    None where the OS cannot say."""
+    try:
+        return int(shutil.disk_usage(_nearest_existing(Path(folder))).free)
+    except OSError:
+        return None
+
+
+def megabytes(n: float) -> str:
+    return f"{n / 1e6:,.0f} MB" if n >= 1e6 else f"{n / 1e6:.1f} MB"
+
+
+def check_free_space(folder: Path, needed: int, what: str, hint: str) -> None:
+    """OutputError "no space left on FOLDER ..." when less than ``needed`` bytes are free
+    there: for writers that cannot report a full disk themselves (COLMAP's database
+    aborts the process)."""
+    free = free_bytes(folder)
+    if free is not None and free < needed:
+        raise OutputError(
+            f"no space left on {folder} for {what}: it needs about {megabytes(needed)}, "
+            f"{megabytes(free)} free; {hint}"
+        )

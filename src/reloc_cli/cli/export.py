@@ -16,11 +16,14 @@ from reloc_cli.evaluation.runs import (
     discover_run,
     read_side_file,
     scene_paths_from_side_files,
+    side_file,
 )
 from reloc_cli.export.ply import write_ply
 from reloc_cli.localization.pose_file import read_pose_file
+from reloc_cli.outputs import check_output_file, refuse_input_folders, refuse_inputs
 from reloc_cli.scene.io import load_scene
 from reloc_cli.solver.base import SolverOptions
+from reloc_cli.training.run_folder import checkpoint_path
 
 if TYPE_CHECKING:
     from reloc_cli.localization.localize import ModelLoader
@@ -100,31 +103,70 @@ def register(app: typer.Typer) -> None:
     ) -> None:
         if poses_out is None and ply is None:
             raise ConfigError("nothing to export: pass --poses FORMAT OUT and/or --ply FILE")
-        if poses_out is not None:
-            if poses is None:
-                raise ConfigError("--poses needs a pose file written by `reloc localize`")
-            _export_poses(poses, poses_out[0], poses_out[1], _scene_for(poses, scene), overwrite)
-        if ply is not None:
-            scene_path = _scene_for(poses, scene)
+        if poses_out is not None and poses is None:
+            raise ConfigError("--poses needs a pose file written by `reloc localize`")
+        scene_path = _scene_for(poses, scene)
+        inputs = export_inputs(poses, scene_path, model if ply is not None else None)
+        if ply is not None:  # every output checked before the first is written
             if model is None or scene_path is None:
                 raise ConfigError("--ply needs --model and --scene (the frames to predict)")
+            if poses_out is not None and same_target(ply, poses_out[1]):
+                raise ConfigError(f"--ply and --poses both name {ply}: give two files")
+            if ply.exists() and not overwrite:
+                raise ConfigError(f"{ply} exists; pass --overwrite to replace it")
+            check_output_file(ply, "--ply", inputs=inputs, overwrite=True)
+        if poses_out is not None:
+            _export_poses(poses, poses_out[0], poses_out[1], scene_path, overwrite, inputs)
+        if ply is not None:
             _export_ply(
                 ply, model, scene_path, split, frames, every, all_points, poses, device,
-                overwrite, quiet, loaders(ctx).model,
+                quiet, loaders(ctx).model,
             )  # fmt: skip
 
 
-def _export_poses(poses: Path, fmt: str, out: Path, scene: Path | None, overwrite: bool) -> None:
-    from reloc_cli.export.poses import POSE_FORMATS, export_frames, write_poses
+def export_inputs(
+    poses: Path | None, scene: Path | None, model: Path | None
+) -> list[tuple[str, Path]]:
+    """The files `reloc export` reads, as (role, path) (``outputs.refuse_inputs``)."""
+    inputs: list[tuple[str, Path]] = []
+    if poses is not None:
+        inputs += [("pose file", poses), ("side file", side_file(poses))]
+    if scene is not None:
+        inputs.append(("scene file", scene))
+    if model is not None:
+        inputs.append(("model checkpoint", checkpoint_path(model)))
+    return inputs
+
+
+def same_target(a: Path, b: Path) -> bool:
+    """Two output paths that name one file (existing or not)."""
+    return Path(a).resolve() == Path(b).resolve()
+
+
+def _export_poses(
+    poses: Path,
+    fmt: str,
+    out: Path,
+    scene: Path | None,
+    overwrite: bool,
+    inputs: list[tuple[str, Path]],
+) -> None:
+    from reloc_cli.export.poses import POSE_FORMATS, export_frames, output_paths, write_poses
 
     if fmt not in POSE_FORMATS:
         raise ConfigError(f"unknown pose format {fmt!r}: choose one of {', '.join(POSE_FORMATS)}")
     records = read_pose_file(poses)
-    by_name = None
+    by_name, dataset = None, []
     if scene is not None:
         check_scene_file(scene)
-        by_name = {f.name: f for f in load_scene(scene).frames}
+        data = load_scene(scene)
+        by_name = {f.name: f for f in data.frames}
+        dataset = [("dataset the scene file was prepared from", Path(data.root))]
     frames, failed = export_frames(records, by_name)
+    for path in output_paths(fmt, frames, out) if frames else []:
+        # never over an input, --overwrite or not (nor over a file of the scene's dataset)
+        refuse_inputs(path, f"--poses {fmt}", inputs)
+        refuse_input_folders(path, f"--poses {fmt}", dataset)
     written = write_poses(fmt, frames, out, overwrite=overwrite)
     left_out = f" ({failed} failed frames left out)" if failed else ""
     where = out if len(written) > 1 else written[0]
@@ -146,14 +188,11 @@ def _export_ply(
     all_points: bool,
     poses: Path | None,
     device: str,
-    overwrite: bool,
     quiet: bool,
     model_loader: ModelLoader | None = None,
 ) -> None:
     from reloc_cli.export.points import predict_scene_points, stack_points
 
-    if ply.exists() and not overwrite:
-        raise ConfigError(f"{ply} exists; pass --overwrite to replace it")
     check_scene_file(scene)
     side = read_side_file(poses) if poses is not None else {}
     options = SolverOptions(**side["solver_options"]) if side.get("solver_options") else None

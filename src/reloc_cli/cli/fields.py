@@ -23,11 +23,14 @@ from reloc_cli.options import OptionSpec, flags, option_fields, show
 
 
 def _cli_type(cls: type, f: dataclasses.Field, spec: OptionSpec) -> type:
-    """What Typer parses the flag as: the field's type without None; text when the
-    group coerces it (sizes, lists, 'auto or metres')."""
+    """What Typer parses the flag as: the field's type without None (a fixed tuple:
+    that many values); text when the group coerces it (sizes, lists, 'auto or metres')."""
     hint = typing.get_type_hints(cls)[f.name]
     args = [a for a in typing.get_args(hint) if a is not type(None)]
     base = args[0] if typing.get_origin(hint) in (typing.Union, types.UnionType) else hint
+    fixed_tuple = typing.get_origin(base) is tuple and ... not in typing.get_args(base)
+    if len(args) == 1 and spec.coerce is None and fixed_tuple:
+        return base  # N values after the flag (--known-distance A B METRES)
     if len(args) > 1 or spec.coerce is not None or typing.get_origin(base) is not None:
         return str
     return base

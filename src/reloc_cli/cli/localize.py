@@ -94,4 +94,9 @@ def register(app: typer.Typer) -> None:
             reasons = Counter(f.reason for f in summary.frames if not f.record.ok)
             for reason, n in reasons.most_common():
                 console.print(f"  not localized ({reason}): {n}", highlight=False)
+        for frame in summary.unreadable:  # named even with -q: the input needs a look
+            console.print(
+                f"  cannot read {frame.record.name}: {frame.detail} (written as failed)",
+                markup=False, highlight=False, soft_wrap=True,
+            )  # fmt: skip
         console.print(f"wrote {summary.out} and {summary.side_file}", highlight=False)

@@ -48,13 +48,20 @@ class RichBars:
         self._transient = transient
         self._enabled = enabled
         self._bar: Progress | None = None
+        self._inside = False
         self._ids: dict[str, TaskID] = {}
 
     def __enter__(self) -> RichBars:
-        if self._enabled:
+        self._inside = self._enabled
+        return self
+
+    def _live(self) -> Progress | None:
+        """The rich Progress, started at the first task: a command that fails before
+        any (bad input) prints its one error line and no empty bar."""
+        if self._bar is None and self._inside:
             self._bar = Progress(*self._columns, console=self._console, transient=self._transient)
             self._bar.__enter__()
-        return self
+        return self._bar
 
     def __exit__(
         self,
@@ -62,6 +69,7 @@ class RichBars:
         exc: BaseException | None,
         tb: TracebackType | None,
     ) -> None:
+        self._inside = False
         if self._bar is not None:
             self._bar.__exit__(exc_type, exc, tb)
             self._bar = None
@@ -70,9 +78,10 @@ class RichBars:
         return {}
 
     def start(self, task: str, total: Count, done: float = 0, **info: Any) -> None:
-        if self._bar is None:
+        bar = self._live()
+        if bar is None:
             return
-        self._ids[task] = self._bar.add_task(
+        self._ids[task] = bar.add_task(
             str(info.get("label", task)),
             total=total,
             completed=done,
@@ -82,7 +91,7 @@ class RichBars:
     def update(
         self, task: str, advance: float = 0, done: Count = None, total: Count = None, **info: Any
     ) -> None:
-        if self._bar is None:
+        if self._live() is None:
             return
         if task not in self._ids:
             self.start(task, total, **info)

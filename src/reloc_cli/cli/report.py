@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -15,8 +16,10 @@ from reloc_cli.errors import CheckpointError, ConfigError
 from reloc_cli.evaluation.plots import check_plot_path, write_error_plot
 from reloc_cli.evaluation.render import notes
 from reloc_cli.evaluation.report import Report, ReportConfig, build_report
+from reloc_cli.evaluation.runs import discover_run, side_file
 from reloc_cli.evaluation.summary import looks_like_threshold, parse_thresholds
 from reloc_cli.outputs import check_output_file
+from reloc_cli.training.run_folder import checkpoint_path
 
 if TYPE_CHECKING:
     from reloc_cli.localization.localize import ModelLoader
@@ -151,10 +154,15 @@ def register(app: typer.Typer) -> None:
         run_paths, extra_tokens = split_run_tokens(runs, bool(thresholds))
         if plot is not None:
             check_plot_path(plot)  # fail before any work when matplotlib is missing
-            inputs = [*run_paths, *(scene or ()), *(gt or ())]
-            check_output_file(  # never over an input; the folder writable before any work
-                plot, "--plot", inputs=[("input", p) for p in inputs], overwrite=True
-            )
+        inputs = report_inputs(run_paths, scene or (), gt or (), model)
+        for path, option in ((plot, "--plot"), (html, "--html")):
+            if path is not None:  # never over an input; the folder writable before any work
+                check_output_file(path, option, inputs=inputs, overwrite=True)
+        if plot is not None and html is not None and same_file_name(plot, html):
+            raise ConfigError(f"--plot and --html both name {html}: give two files")
+        preloaded = None
+        if model is not None:  # a broken run folder is one line before any work
+            preloaded = preload_model(model, device, loaders(ctx).model)
         config = ReportConfig(
             runs=tuple(run_paths),
             scenes=tuple(scene or ()),
@@ -175,7 +183,41 @@ def register(app: typer.Typer) -> None:
             write_error_plot(result, plot)
             err_console.print(f"wrote {plot}", markup=False, highlight=False)
         if html is not None:
-            write_html_page(result, html, model, cloud_frames, device, loaders(ctx).model)
+            loader = (lambda path, dev: preloaded) if model is not None else None
+            write_html_page(result, html, model, cloud_frames, device, loader)
+
+
+def report_inputs(
+    runs: list[Path], scenes: Sequence[Path], gts: Sequence[Path], model: Path | None
+) -> list[tuple[str, Path]]:
+    """Every file `reloc report` reads, as (role, path): the pose files of each RUN and
+    their side files, the scene files (given, or named by the side files), the
+    ground-truth files and the model's checkpoint (``outputs.refuse_inputs``)."""
+    inputs: list[tuple[str, Path]] = []
+    for run in runs:
+        for source in discover_run(run):
+            inputs += [("pose file", source.path), ("side file", side_file(source.path))]
+            named = source.meta.get("scene")
+            if not scenes and named:
+                inputs.append(("scene file named by a side file", Path(named)))
+    inputs += [("scene file", Path(p)) for p in scenes]
+    inputs += [("ground-truth file", Path(p)) for p in gts]
+    if model is not None:
+        inputs.append(("model checkpoint", checkpoint_path(Path(model))))
+    return inputs
+
+
+def same_file_name(a: Path, b: Path) -> bool:
+    """Two output paths that name one file (existing or not)."""
+    return Path(a).resolve() == Path(b).resolve()
+
+
+def preload_model(model: Path, device: str, model_loader: ModelLoader | None) -> Any:
+    """The network of ``--model``, read before any work (a broken run folder is one line)."""
+    from reloc_cli.devices import resolve_device
+    from reloc_cli.localization.step import load_model
+
+    return load_model(model, resolve_device(device), model_loader)
 
 
 def write_html_page(

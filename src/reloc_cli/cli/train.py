@@ -102,6 +102,7 @@ def register(app: typer.Typer) -> None:
         from reloc_cli.training.checkpoint import stored_config
         from reloc_cli.training.distributed import joined, launched_by_torchrun
         from reloc_cli.training.loop import train
+        from reloc_cli.training.setup import check_before_launch
 
         if nproc is not None and launched_by_torchrun():
             raise ConfigError("--nproc starts torchrun itself; under torchrun leave it out")
@@ -109,7 +110,8 @@ def register(app: typer.Typer) -> None:
             raise ConfigError(f"--nproc must be at least 1, got {nproc}")
         stored = stored_config(out) if options.get("resume") else None
         config = build_config(scene, out, stored=stored, **options)
-        if nproc is not None:  # the options are checked once here, then N processes start
+        if nproc is not None:  # the options and inputs are checked once here, then N start
+            check_before_launch(config)
             launch_train(ctx, nproc, config.run.device, config.run.threads, scene, out)
             return
         main = True

@@ -121,7 +121,28 @@ def _colour_image(folder: Path, stem: str) -> Path:
     raise InputError(f"colour image missing (expected {stem}.color.png or .jpg)", folder / stem)
 
 
+_FRAME_FILE_SUFFIXES = (".pose.txt", *_COLOR_SUFFIXES, ".depth.png")
+_FRAME_STEM = re.compile(r"^frame-\d+$")
+
+
+def _check_frame_names(folder: Path) -> None:
+    """A frame file whose name is not ``frame-XXXXXX.<kind>`` (a space, another
+    separator) is an error, never a frame silently left out."""
+    for path in sorted(folder.iterdir()):
+        suffix = next((s for s in _FRAME_FILE_SUFFIXES if path.name.endswith(s)), None)
+        if suffix is None or _FRAME_STEM.match(path.name[: -len(suffix)]):
+            continue
+        stem = path.name[: -len(suffix)]
+        why = "has a space" if any(ch.isspace() for ch in stem) else "is not frame-<number>"
+        raise InputError(
+            f"7-Scenes frame file name {path.name!r} {why} (expected frame-XXXXXX{suffix}): "
+            "the frame would be left out; rename the file",
+            path,
+        )
+
+
 def _read_sequence(folder: Path, split: Split, registered: bool) -> list[dict]:
+    _check_frame_names(folder)
     poses = sorted(p for p in folder.iterdir() if _FRAME_POSE.match(p.name))
     colours = {p.name.split(".")[0] for p in folder.glob("frame-*.color.*")}
     stems = {p.name.split(".")[0] for p in poses}

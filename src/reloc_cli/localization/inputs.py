@@ -35,6 +35,8 @@ class QueryImage:
         ``camera``, of the undistorted image (and width, height are its size).
     camera: a ``reloc_cli.mapping.camera.MapCamera`` the image is undistorted
         with after loading (``--camera DATASET``), or None.
+    problem: why a loose image cannot be read ("" when it can): it is written to
+        the pose file as failed (``unreadable-image``), the others are localized.
     """
 
     name: str
@@ -43,6 +45,12 @@ class QueryImage:
     width: int
     height: int
     camera: Any = field(default=None, repr=False, compare=False)
+    problem: str = ""
+
+
+def _unreadable(name: str, path: Path, exc: InputError) -> QueryImage:
+    """A loose image whose header cannot be read: kept, to be written as failed."""
+    return QueryImage(name, path, np.full((3, 3), np.nan), 0, 0, problem=exc.message)
 
 
 def _is_image(path: Path) -> bool:
@@ -112,7 +120,11 @@ def loose_images(
     paths = expand_image_paths(patterns)
     queries = []
     for name, path in zip(_names(paths), paths, strict=True):
-        width, height = image_size(path)
+        try:
+            width, height = image_size(path)
+        except InputError as exc:  # one bad photo does not cost the others
+            queries.append(_unreadable(name, path, exc))
+            continue
         if intrinsics is not None:
             fx, fy, cx, cy = intrinsics
             K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
@@ -144,7 +156,11 @@ def _map_camera_images(patterns: list[str] | tuple[str, ...], dataset: Path) -> 
     paths = expand_image_paths(patterns)
     queries = []
     for name, path in zip(_names(paths), paths, strict=True):
-        width, height = image_size(path)
+        try:
+            width, height = image_size(path)
+        except InputError as exc:
+            queries.append(_unreadable(name, path, exc))
+            continue
         camera = camera_for_size(cameras, width, height, path)
         u = camera.undistorted
         queries.append(QueryImage(name, path, u.K, u.width, u.height, camera))

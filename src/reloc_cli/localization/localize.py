@@ -30,6 +30,7 @@ from reloc_cli.localization.output_checks import check_pose_outputs
 from reloc_cli.localization.photometric import PhotometricRefiner
 from reloc_cli.localization.pose_file import write_pose_file
 from reloc_cli.localization.step import (
+    UNREADABLE,
     FrameResult,
     ImageLoader,
     default_image_loader,
@@ -37,6 +38,7 @@ from reloc_cli.localization.step import (
     localize_batch,
     require_model,
     sift_frame,
+    unreadable_result,
 )
 from reloc_cli.model.inference import InferenceModel, ModelLoader
 from reloc_cli.progress import SILENT, ProgressSink, running
@@ -66,12 +68,20 @@ class LocalizeSummary:
         return self.num_images - self.num_solved
 
     @property
+    def unreadable(self) -> list[FrameResult]:
+        """Loose images that could not be read (written as failed, named in the summary)."""
+        return [f for f in self.frames if f.reason == UNREADABLE]
+
+    def _median(self, values: list[float]) -> float:
+        return float(np.median(values)) if values else 0.0
+
+    @property
     def median_network_ms(self) -> float:
-        return float(np.median([f.network_ms for f in self.frames])) if self.frames else 0.0
+        return self._median([f.network_ms for f in self.frames if f.reason != UNREADABLE])
 
     @property
     def median_solver_ms(self) -> float:
-        return float(np.median([f.solver_ms for f in self.frames])) if self.frames else 0.0
+        return self._median([f.solver_ms for f in self.frames if f.reason != UNREADABLE])
 
 
 def _queries(config: LocalizeConfig) -> tuple[list[QueryImage], str | None]:
@@ -89,11 +99,15 @@ def _queries(config: LocalizeConfig) -> tuple[list[QueryImage], str | None]:
     return loose_images(config.images, config.focal, config.intrinsics, config.camera), None
 
 
-def _batches(queries: list[QueryImage], image_height: int, batch_size: int) -> Iterator[list[int]]:
-    """Indices of consecutive queries sharing one network input size, batch_size at most."""
+def _batches(
+    queries: list[QueryImage], indices: list[int], image_height: int, batch_size: int
+) -> Iterator[list[int]]:
+    """Of ``indices`` into ``queries``, runs of consecutive ones sharing one network
+    input size, batch_size at most."""
     batch: list[int] = []
     size = None
-    for i, q in enumerate(queries):
+    for i in indices:
+        q = queries[i]
         s = input_size(q.width, q.height, image_height)
         if batch and (s != size or len(batch) == batch_size):
             yield batch
@@ -129,6 +143,8 @@ def localize(
         config.model,
         [q.path for q in queries],
     )
+    if queries and all(q.problem for q in queries):  # before the model is loaded
+        raise InputError(_none_readable(len(queries), queries[0].problem), queries[0].path)
     for q in queries:
         if any(ch.isspace() for ch in q.name):
             raise InputError(f"frame name {q.name!r} has spaces (the pose file is space separated)")
@@ -165,12 +181,33 @@ def _localize_network(
     results: list[FrameResult | None] = [None] * len(queries)
     solved = 0
     refiner = photometric_refiner(config)
-    for batch in _batches(queries, model.image_height, config.batch_size):
+    readable = []
+    for i, q in enumerate(queries):
+        if q.problem:  # a loose image whose header is unreadable: failed, the rest go on
+            results[i] = unreadable_result(q, q.problem)
+            done(solved)
+        else:
+            readable.append(i)
+    for batch in _batches(queries, readable, model.image_height, config.batch_size):
+        # loose images: one that cannot be decoded (truncated) is failed, the rest go on;
+        # a prepared scene's frame that cannot be is an error (the scene is damaged)
+        pixels: dict[Path, np.ndarray] = {}
+        for i in batch:
+            try:
+                pixels[queries[i].path] = load_image(queries[i].path)
+            except InputError as exc:
+                if config.scene is not None:
+                    raise
+                results[i] = unreadable_result(queries[i], exc.message)
+                done(solved)
+        batch = [i for i in batch if queries[i].path in pixels]
+        if not batch:
+            continue
         steps = localize_batch(
             model,
             [queries[i] for i in batch],
             batch,
-            load_image,
+            pixels.__getitem__,
             solver=config.solver,
             options=config.solver_options,
             seed=config.seed,
@@ -180,7 +217,14 @@ def _localize_network(
             results[i] = res
             solved += res.record.ok
             done(solved)
-    return [r for r in results if r is not None]
+    frames = [r for r in results if r is not None]
+    if frames and all(f.reason == UNREADABLE for f in frames):
+        raise InputError(_none_readable(len(frames), frames[0].detail), queries[0].path)
+    return frames
+
+
+def _none_readable(n: int, detail: str) -> str:
+    return f"none of the {n} images can be read: {detail}" if n > 1 else detail
 
 
 def photometric_refiner(config: LocalizeConfig) -> PhotometricRefiner | None:
@@ -208,7 +252,7 @@ def _localize_sift(
     if config.scene is None:  # check_config refuses this first
         raise ConfigError("--method sift localizes the frames of a prepared scene: pass --scene")
     scene = load_scene(config.scene)
-    workdir = sb.workdir_of(scene.provenance, config.workdir)
+    workdir = sb.workdir_of(scene.provenance, config.workdir, Path(config.scene))
     colmap_options = scene.provenance.get("options", {}).get("colmap", {})
     sift_map = sb.load_sift_map(workdir, colmap_options)
     extractor = sb.SiftExtractor(sift_map)

@@ -31,7 +31,12 @@ import pycolmap
 import torch
 
 from reloc_cli.errors import ConfigError, InputError
-from reloc_cli.scene.colmap_steps import COLMAP_PIXEL_OFFSET, UPSAMPLE_BELOW_PIXELS, database
+from reloc_cli.scene.colmap_steps import (
+    COLMAP_PIXEL_OFFSET,
+    UPSAMPLE_BELOW_PIXELS,
+    colmap_log_level,
+    database,
+)
 from reloc_cli.solver.base import PoseEstimate, SolverOptions, solve_pose
 
 DEFAULT_RATIO = 0.8
@@ -55,8 +60,10 @@ class SiftMap:
         return len(self.xyz_P3)
 
 
-def workdir_of(scene_provenance: dict, workdir: Path | None) -> Path:
-    """The COLMAP work folder of a scene: the one given, else the one `prepare` recorded."""
+def workdir_of(scene_provenance: dict, workdir: Path | None, scene_file: Path) -> Path:
+    """The COLMAP work folder of a scene: the one given, else the one `prepare` recorded
+    (relative to the scene file's folder, or absolute; a scene file of an older reloc
+    recorded it relative to prepare's working folder, tried last)."""
     if workdir is not None:
         return Path(workdir)
     recorded = scene_provenance.get("workdir")
@@ -65,7 +72,8 @@ def workdir_of(scene_provenance: dict, workdir: Path | None) -> Path:
             "--method sift needs a scene prepared with --covis colmap (its COLMAP work folder "
             "holds the SIFT map); pass --workdir if it was moved"
         )
-    return Path(recorded)
+    beside = Path(scene_file).parent / recorded  # an absolute ``recorded`` stays as it is
+    return beside if beside.is_dir() or not Path(recorded).is_dir() else Path(recorded)
 
 
 def load_sift_map(workdir: Path, colmap_options: dict | None = None) -> SiftMap:
@@ -134,9 +142,10 @@ class SiftExtractor:
             options.sift.first_octave = int(octave)
             if self.map.peak_threshold is not None:
                 options.sift.peak_threshold = float(self.map.peak_threshold)
-            self._extractors[octave] = pycolmap.FeatureExtractor.create(
-                options, pycolmap.Device.cpu
-            )
+            with colmap_log_level():  # "Creating SIFT CPU feature extractor" at INFO
+                self._extractors[octave] = pycolmap.FeatureExtractor.create(
+                    options, pycolmap.Device.cpu
+                )
         return self._extractors[octave]
 
     def __call__(self, gray_HW: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -55,6 +55,17 @@ class FrameResult:
     refine_ms: float = 0.0
 
 
+UNREADABLE = "unreadable-image"
+"""The reason of a loose query image that cannot be read (the pose file's
+``failed:unreadable-image``); the others of the batch are localized."""
+
+
+def unreadable_result(query: QueryImage, detail: str) -> FrameResult:
+    """The failed result of an image that cannot be read (``detail``: why)."""
+    record = PoseRecord(query.name, None, 0, 0.0, f"failed:{UNREADABLE}")
+    return FrameResult(record, UNREADABLE, detail, 0, (0, 0), 0.0, 0.0)
+
+
 def default_model_loader(path: Path, device: torch.device) -> InferenceModel:
     """``training.checkpoint.load_inference_model``."""
     return load_inference_model(path, device)

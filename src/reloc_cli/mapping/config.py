@@ -47,6 +47,10 @@ DEFAULT_VIDEO_FPS = 3.0
 """A video's sampling rate when neither --fps nor --every is given."""
 
 _FINITE_POSITIVE = Check(lambda v: math.isfinite(v) and v > 0, "a positive number")
+_DISTANCE = Check(
+    lambda v: len(v) == 3 and v[0] != v[1] and math.isfinite(float(v[2])) and float(v[2]) > 0,
+    "two different images and a positive number of metres",
+)
 
 
 @dataclass(frozen=True)
@@ -145,7 +149,7 @@ class MapConfig:
     scale: float | None = option(None, "Metres per map unit.", check=_FINITE_POSITIVE)
     known_distance: tuple[str, str, float] | None = option(
         None, "IMG_A IMG_B METRES: distance between two camera centres.",
-        metavar="IMG_A IMG_B METRES",
+        metavar="IMG_A IMG_B METRES", check=_DISTANCE,
     )  # fmt: skip
     align_to: Path | None = option(
         None, "Known camera positions (NAME X Y Z, or a reloc pose file): Sim3 fit."

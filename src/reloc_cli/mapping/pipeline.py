@@ -32,11 +32,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import pycolmap
-
 from reloc_cli.data import map_dataset as D
 from reloc_cli.data.colmap_model import SPLIT_FILE
 from reloc_cli.errors import ConfigError, InputError
+from reloc_cli.mapping import frame as F
 from reloc_cli.mapping import sfm
 from reloc_cli.mapping.config import CAMERA_MODELS, MapConfig
 from reloc_cli.mapping.frames_stage import frames_stage
@@ -50,6 +49,7 @@ from reloc_cli.mapping.sfm_stages import (
 )
 from reloc_cli.mapping.write_stage import write_dataset
 from reloc_cli.progress import SILENT, ProgressSink
+from reloc_cli.scene.colmap_steps import COLMAP_SILENT, colmap_log_level
 from reloc_cli.stage_cache import StageCache
 
 
@@ -104,18 +104,18 @@ def map_scene(config: MapConfig, progress: ProgressSink = SILENT) -> MapSummary:
     """Run (or resume) every stage and write the dataset; see the module docstring."""
     _check_out(config)
     out = Path(config.out)
-    if config.overwrite and out.is_dir():
-        _clear(out)
     if config.align_to is not None and not Path(config.align_to).is_file():
         raise InputError("positions file not found", config.align_to)
+    if config.align_to is not None:
+        F.read_positions(config.align_to)  # a bad line is one error before any work
+    if config.overwrite and out.is_dir():
+        _clear(out)
     run = MapRun(config, progress)
     run.work.mkdir(parents=True, exist_ok=True)
     run.cache = StageCache(run.work / STAGES_FILE)
     is_video = Path(config.input).is_file()
-    previous_level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = 2
     t_start = time.perf_counter()
-    try:
+    with colmap_log_level(COLMAP_SILENT):  # a failed map is worded by reloc, in one line
         with run.timed("frames"):
             frames, counts, source, h = frames_stage(run)
         with run.timed("features"):
@@ -133,8 +133,6 @@ def map_scene(config: MapConfig, progress: ProgressSink = SILENT) -> MapSummary:
             run, frames, counts, source, match_counts, matcher, raw, undistorted, models, t_start
         )
         run.report("write", 1, 1)
-    finally:
-        pycolmap.logging.minloglevel = previous_level
     return MapSummary(out, meta, run.messages)
 
 

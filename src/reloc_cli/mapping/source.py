@@ -8,8 +8,11 @@ order for the test split. Every problem is an InputError naming the file.
 
 from __future__ import annotations
 
+import os
+import sys
 from collections import Counter
 from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -45,6 +48,28 @@ def is_video(path: Path) -> bool:
     return Path(path).is_file()
 
 
+@contextmanager
+def native_stderr_silenced() -> Iterator[None]:
+    """The process's C-level stderr (fd 2) sent to /dev/null inside the block: FFmpeg,
+    inside OpenCV, prints its own lines there on a file it cannot open, before reloc's
+    one line says so. Kept short (an open): whatever Python writes there meanwhile is
+    lost too."""
+    try:
+        sys.stderr.flush()
+        saved = os.dup(2)
+    except (OSError, ValueError):  # no fd 2 to redirect
+        yield
+        return
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    try:
+        os.dup2(devnull, 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+        os.close(devnull)
+
+
 def open_video(path: Path) -> cv2.VideoCapture:
     """An opened capture, or an InputError saying the file is not a readable video."""
     path = Path(path)
@@ -52,7 +77,8 @@ def open_video(path: Path) -> cv2.VideoCapture:
         raise InputError("input not found (expected a video file or a folder of images)", path)
     if path.suffix.lower() in IMAGE_SUFFIXES:
         raise InputError("input is a single image: give a video or a folder of images", path)
-    capture = cv2.VideoCapture(str(path))
+    with native_stderr_silenced():  # FFmpeg's "moov atom not found" and the like
+        capture = cv2.VideoCapture(str(path))
     if not capture.isOpened():
         capture.release()
         raise InputError("cannot open as a video (not a format OpenCV can read, or corrupt)", path)

@@ -41,6 +41,25 @@ EXTRACT_CHUNK = 16
 """Images per extract_features call: enough to amortise its start-up, small enough for a live bar."""
 
 
+COLMAP_ERRORS_ONLY = 2
+COLMAP_SILENT = 3
+"""glog levels for ``colmap_log_level``: 2 keeps COLMAP's ERROR lines, 3 only FATAL
+(where reloc words every failure itself, e.g. a map that does not register)."""
+
+
+@contextmanager
+def colmap_log_level(level: int = COLMAP_ERRORS_ONLY) -> Iterator[None]:
+    """COLMAP's log (glog, straight to stderr) below ``level`` silenced inside the block:
+    COLMAP logs every image at INFO, and a failure it reports as ERROR lines before
+    reloc's own one line."""
+    previous = pycolmap.logging.minloglevel
+    pycolmap.logging.minloglevel = max(level, previous)
+    try:
+        yield
+    finally:
+        pycolmap.logging.minloglevel = previous
+
+
 @contextmanager
 def database(path: Path) -> Iterator[pycolmap.Database]:
     """The COLMAP database at ``path`` (created if missing), closed however the block ends."""
@@ -182,6 +201,29 @@ def extract(
             done += len(chunk)
             if progress:
                 progress("extract", done, total)
+
+
+FEATURE_BYTES = 4 * 6 + 128
+"""A SIFT feature in COLMAP's database: an affine keypoint (6 float32) and its 128-byte
+descriptor."""
+
+
+SQLITE_HEADROOM = 8 * 2**20
+"""Room for SQLite's write-ahead log (checkpointed at about 4 MB) and the model."""
+PAIR_BYTES = 4096
+"""A verified image pair in the database, about: a few hundred matches of 8 bytes, twice
+(raw and inliers). Measured on the synthetic room: 1.5 kB a pair."""
+
+
+def database_bytes(num_images: int, options: ColmapOptions) -> int:
+    """What extracting ``num_images`` may add to the database: every image at the
+    feature cap (most stay below it), and the headroom."""
+    return int(num_images) * int(options.max_num_features) * FEATURE_BYTES + SQLITE_HEADROOM
+
+
+def matches_bytes(num_pairs: int) -> int:
+    """What matching ``num_pairs`` adds to the database, about."""
+    return int(num_pairs) * PAIR_BYTES + SQLITE_HEADROOM
 
 
 def image_ids(db_path: Path) -> dict[str, tuple[int, int]]:

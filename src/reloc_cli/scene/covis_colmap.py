@@ -29,7 +29,8 @@ import numpy as np
 import pycolmap
 
 from reloc_cli.data.frame import Frame
-from reloc_cli.errors import InputError
+from reloc_cli.errors import InputError, OutputError
+from reloc_cli.outputs import check_free_space, free_bytes, megabytes
 from reloc_cli.scene import colmap_steps as steps
 from reloc_cli.scene.colmap_steps import ProgressFn
 from reloc_cli.scene.covis_model import tracks_from_reconstruction
@@ -43,6 +44,10 @@ DATABASE = "database.db"
 MODEL = "model"
 PAIRS = "pairs.txt"
 FINGERPRINT = "fingerprint.json"
+
+NO_SPACE_HINT = "free some space, or pass --workdir on another disk"
+FULL_BYTES = 16 * 2**20
+"""Less free than this after COLMAP failed: the disk filled up."""
 
 TOO_FEW_VIEWS = "co-visibility needs two or more training views"
 
@@ -173,17 +178,22 @@ def colmap_tracks(
         )
     if options.matcher not in steps.MATCHERS:
         raise ValueError(f"unknown matcher {options.matcher!r}")
-    previous_level = pycolmap.logging.minloglevel
-    pycolmap.logging.minloglevel = 2  # COLMAP logs every image at INFO
-    try:
+    with steps.colmap_log_level():  # COLMAP logs every image at INFO
         work = _WorkFolder(Path(workdir), overwrite, progress)
         images = _TrainingImages.of(frames, train)
-        features = _features(work, images, options)
-        matches = _matches(work, images, features, options)
-        triangulation = _triangulation(work, images, features, matches, options)
+        try:
+            features = _features(work, images, options)
+            matches = _matches(work, images, features, options)
+            triangulation = _triangulation(work, images, features, matches, options)
+        except RuntimeError as exc:  # pycolmap's words for a failed write
+            free = free_bytes(work.workdir)
+            if free is None or free > FULL_BYTES:
+                raise
+            raise OutputError(
+                f"no space left on {work.workdir} (COLMAP's work folder, "
+                f"{megabytes(free)} free): {NO_SPACE_HINT}"
+            ) from exc
         return _export(work, images, features, matches, triangulation)
-    finally:
-        pycolmap.logging.minloglevel = previous_level
 
 
 def _features(work: _WorkFolder, images: _TrainingImages, options: ColmapOptions) -> _Features:
@@ -210,15 +220,14 @@ def _features(work: _WorkFolder, images: _TrainingImages, options: ColmapOptions
             **({"peak_threshold": options.peak_threshold} if options.peak_threshold else {}),
         }
     )
-    work.run_stage(
-        "extract",
-        digest,
-        output_present=work.database.is_file(),
-        run=lambda: steps.extract(
-            work.database, root, train_frames, natives, options, work.progress
-        ),
-        inputs_changed=work.clear,
-    )
+
+    def run() -> None:  # a full disk aborts COLMAP (SIGABRT): the space is checked first
+        have = work.database.stat().st_size if work.database.is_file() else 0
+        need = steps.database_bytes(len(train_frames), options) - have
+        check_free_space(work.workdir, need, "COLMAP's database", NO_SPACE_HINT)
+        steps.extract(work.database, root, train_frames, natives, options, work.progress)
+
+    work.run_stage("extract", digest, work.database.is_file(), run, inputs_changed=work.clear)
     work.seconds["extract"] = time.perf_counter() - t0
 
     ids = steps.image_ids(work.database)
@@ -273,6 +282,8 @@ def _matches(
     def run() -> None:
         steps.write_pose_priors(work.database, features.frame_of_image)
         pairs = steps.image_pairs(work.database, kinds, options)
+        need = steps.matches_bytes(len(pairs))
+        check_free_space(work.workdir, need, "COLMAP's matches", NO_SPACE_HINT)
         names = {image_id: name for name, (image_id, _) in features.ids.items()}
         steps.match(work.database, pairs, names, work.pairs, options, work.progress)
 

@@ -21,6 +21,7 @@ from reloc_cli import __version__
 from reloc_cli.atomic import atomic_path
 from reloc_cli.data.frame import Frame
 from reloc_cli.errors import SceneFileError
+from reloc_cli.geometry import checked_rigid
 from reloc_cli.scene import schema as S
 from reloc_cli.scene.data import CovisibilityTable, DenseDepth, SceneData
 
@@ -145,15 +146,22 @@ def _check_header(h5: h5py.File, path: Path) -> None:
         )
 
 
+def _open(parent: h5py.Group, name: str, where: str) -> Any:
+    """``parent[name]``; a damaged object header (HDF5 checks the metadata's checksum
+    on open, and says so as a KeyError) is a _ChecksumError naming ``where``."""
+    try:
+        return parent[name]
+    except KeyError as exc:
+        if "checksum" in str(exc):
+            raise _ChecksumError(where, "its metadata checksum") from exc
+        raise KeyError(where.lstrip("/")) from exc
+
+
 def _read_group(h5: h5py.File, group: str, names: tuple[str, ...]) -> dict[str, Any]:
-    if group not in h5:
-        raise KeyError(group)
-    g = h5[group]
+    g = _open(h5, group, f"/{group}")
     out: dict[str, Any] = {}
     for name in names:
-        if name not in g:
-            raise KeyError(f"{group}/{name}")
-        out[name] = _read_dataset(g[name], f"/{group}/{name}")
+        out[name] = _read_dataset(_open(g, name, f"/{group}/{name}"), f"/{group}/{name}")
     return out
 
 
@@ -171,7 +179,7 @@ def _read_dataset(ds: h5py.Dataset, where: str) -> Any:
     except OSError as exc:
         # HDF5 verifies the fletcher32 checksum of every chunk it reads
         detail = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
-        raise _ChecksumError(where, detail) from exc
+        raise _ChecksumError(where, f"its checksum ({detail})") from exc
     if ds.dtype.kind in ("O", "S"):
         return [s.decode("utf-8") if isinstance(s, bytes) else str(s) for s in values]
     return values
@@ -186,6 +194,19 @@ def _check_offsets(offsets: np.ndarray, rows: int, count: int, what: str, path: 
     )
     if not ok:
         raise SceneFileError(f"corrupt scene file: inconsistent offsets in {what}", path)
+
+
+def _camera_problem(K: np.ndarray, world_from_cam: np.ndarray) -> str:
+    """Why a frame's K or pose cannot be a camera ("" when both can)."""
+    if not (K[0, 0] > 0 and K[1, 1] > 0):
+        return f"has intrinsics with a focal length <= 0 (fx {K[0, 0]:g}, fy {K[1, 1]:g})"
+    if not np.allclose(K[2], [0.0, 0.0, 1.0]):
+        return "has intrinsics whose last row is not (0, 0, 1)"
+    try:
+        checked_rigid(world_from_cam)
+    except ValueError as exc:
+        return f"has a world_from_cam that is not a rigid transform ({exc})"
+    return ""
 
 
 def _frames_from(fr: dict[str, Any], root: Path, path: Path) -> list[Frame]:
@@ -203,6 +224,14 @@ def _frames_from(fr: dict[str, Any], root: Path, path: Path) -> list[Frame]:
             raise SceneFileError(f"corrupt scene file: {S.FRAMES}/{name} holds NaN or inf", path)
     if n and (min(fr[S.FRAME_WIDTH]) < 1 or min(fr[S.FRAME_HEIGHT]) < 1):
         raise SceneFileError("corrupt scene file: a frame has no width or height", path)
+    for i in range(n):
+        problem = _camera_problem(fr[S.FRAME_K][i], fr[S.FRAME_WORLD_FROM_CAM][i])
+        if problem:
+            raise SceneFileError(
+                f"corrupt scene file: frame {fr[S.FRAME_NAME][i]} (row {i} of /{S.FRAMES}) "
+                f"{problem}; re-run `reloc prepare`",
+                path,
+            )
     bad_split = sorted(set(fr[S.FRAME_SPLIT]) - {"train", "test"})
     if bad_split:
         raise SceneFileError(f"corrupt scene file: unknown split {bad_split[0]!r}", path)
@@ -315,7 +344,7 @@ def load_scene(path: str | Path, root: str | Path | None = None) -> SceneData:
         raise
     except _ChecksumError as exc:
         raise SceneFileError(
-            f"corrupt scene file: {exc.where} fails its checksum ({exc.detail}); "
+            f"corrupt scene file (checksum): {exc.where} fails {exc.detail}; "
             "re-run `reloc prepare`",
             path,
         ) from exc

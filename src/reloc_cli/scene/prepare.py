@@ -125,9 +125,23 @@ def _tracks(config: PrepareConfig, frames: list[Frame], stages: _Stages) -> _Cov
         tuple(result.messages),
         dict(result.counts),
         dict(result.seconds),
-        provenance={"reused": list(result.reused), "workdir": str(config.resolved_workdir)},
+        provenance={
+            "reused": list(result.reused),
+            "workdir": stored_workdir(config.resolved_workdir, Path(config.out)),
+        },
         reused=tuple(result.reused),
     )
+
+
+def stored_workdir(workdir: Path, scene_file: Path) -> str:
+    """The work folder as the scene file records it: relative to the scene file's folder
+    (posix) when it lies inside it, so that the two move together, else absolute;
+    never relative to the folder prepare happened to run in."""
+    workdir, home = Path(workdir).resolve(), Path(scene_file).resolve().parent
+    try:
+        return workdir.relative_to(home).as_posix()
+    except ValueError:
+        return str(workdir)
 
 
 def _dropped_message(stats: TrackStats, threshold: float) -> tuple[str, ...]:

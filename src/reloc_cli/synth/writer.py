@@ -20,7 +20,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from reloc_cli.atomic import write_error
+from reloc_cli.atomic import folder_mode, write_error
 from reloc_cli.errors import ConfigError, OutputError
 from reloc_cli.progress import SILENT, ProgressSink, running
 from reloc_cli.synth.config import INFO_FILE, SynthConfig, intrinsics, rng_stream
@@ -116,6 +116,7 @@ def render_dataset(
     except OSError as exc:
         raise write_error(exc, given) from exc
     try:
+        tmp.chmod(folder_mode(out))  # mkdtemp's 0700 would hide the scene from the group
         info = _render_into(tmp, config, progress, scene)
         (tmp / INFO_FILE).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
         _move_into_place(tmp, out)

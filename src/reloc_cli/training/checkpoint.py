@@ -26,7 +26,10 @@ with ``torch.load(..., weights_only=True)``, which cannot run code:
 from __future__ import annotations
 
 import dataclasses
+import io
 import json
+import math
+import warnings
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -35,6 +38,7 @@ import torch
 
 from reloc_cli.atomic import atomic_path
 from reloc_cli.errors import CheckpointError, OutputError
+from reloc_cli.model.archs import ARCHS
 from reloc_cli.model.inference import InferenceModel, load_network, state_mismatch
 from reloc_cli.training.config import TrainConfig
 from reloc_cli.training.run_folder import RunMetadata, checkpoint_path
@@ -78,11 +82,14 @@ def save_checkpoint(
     }
     path = Path(path)
     had_one = path.is_file()
+    # serialised in memory, then written by Python: torch's own writer, to a file or a
+    # file object, turns a disk that fills midway (a short write, then ENOSPC) into a
+    # RuntimeError ("unexpected pos ...") that never says the disk is full
+    buffer = io.BytesIO()
+    torch.save(payload, buffer)
     try:
-        # through a Python file object: torch's own file writer turns ENOSPC into a
-        # RuntimeError of many lines that never says the disk is full
         with atomic_path(path) as tmp, tmp.open("wb") as fh:
-            torch.save(payload, fh)
+            fh.write(buffer.getbuffer())
     except OutputError as exc:
         kept = "the last checkpoint is kept" if had_one else "no checkpoint was written yet"
         raise OutputError(f"{exc.message}; {kept}") from exc
@@ -94,7 +101,9 @@ def read_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
     if not file.is_file():
         raise CheckpointError("no checkpoint found (expected a run folder or a .pt file)", file)
     try:
-        payload = torch.load(file, map_location=map_location, weights_only=True)
+        with warnings.catch_warnings():  # torch warns (two lines) on a foreign pickle
+            warnings.simplefilter("ignore")
+            payload = torch.load(file, map_location=map_location, weights_only=True)
     except Exception as exc:  # unpickling errors come in many types; all mean "not usable"
         # torch's own message suggests weights_only=False, which we never do: keep it out.
         raise CheckpointError(
@@ -109,6 +118,8 @@ def read_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
             f"checkpoint version {payload.get('version')} is not supported (expected {VERSION})",
             file,
         )
+    if not isinstance(payload.get("meta", {}), dict):
+        raise CheckpointError("checkpoint's meta is not a dictionary", file)
     missing = [k for k in _REQUIRED if k not in payload]
     missing += [f"meta.{k}" for k in _META_KEYS if k not in payload.get("meta", {})]
     if missing:
@@ -117,8 +128,58 @@ def read_checkpoint(path: Path, map_location: str | torch.device = "cpu") -> dic
         payload["config"] = json.loads(payload["config_json"])
     except (TypeError, json.JSONDecodeError) as exc:
         raise CheckpointError("checkpoint's config is not valid JSON", file) from exc
+    if not isinstance(payload["config"], dict):
+        raise CheckpointError("checkpoint's config is not a JSON object", file)
+    _check_numbers(payload, file)
     _check_finite(payload, file)
     return payload
+
+
+def _is_int(value: Any) -> bool:
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
+def _check_numbers(payload: dict[str, Any], file: Path) -> None:
+    """The counts and sizes a checkpoint holds, as `reloc train` writes them: a damaged
+    or crafted value is one CheckpointError naming the file and the field, never a
+    ZeroDivisionError in resume or a cv2 traceback in localize."""
+    meta = payload["meta"]
+    offset = meta.get("output_offset")
+    rules: list[tuple[str, Any, bool, str]] = [
+        ("iteration", payload["iteration"], _is_int(payload["iteration"])
+         and payload["iteration"] >= 0, "a step count >= 0"),
+        ("world_size", payload.get("world_size", 1), _is_int(payload.get("world_size", 1))
+         and payload.get("world_size", 1) >= 1, "a process count >= 1"),
+        ("meta.arch", meta["arch"], meta["arch"] in ARCHS, f"one of {', '.join(ARCHS)}"),
+        ("meta.image_height", meta["image_height"], _is_int(meta["image_height"])
+         and meta["image_height"] >= 8 and meta["image_height"] % 8 == 0,
+         "a positive multiple of 8 (pixels)"),
+        ("meta.image_width", meta["image_width"], _is_int(meta["image_width"])
+         and meta["image_width"] >= 1, "a positive number of pixels"),
+        ("meta.output_offset", offset, isinstance(offset, list | tuple) and len(offset) == 3
+         and all(isinstance(v, int | float) and math.isfinite(v) for v in offset),
+         "3 finite numbers (metres)"),
+        ("meta.num_train_frames", meta["num_train_frames"], _is_int(meta["num_train_frames"])
+         and meta["num_train_frames"] >= 0, "a frame count >= 0"),
+        ("meta.scene_name", meta["scene_name"], isinstance(meta["scene_name"], str), "text"),
+        ("meta.loss_spec", meta["loss_spec"], isinstance(meta["loss_spec"], str), "text"),
+    ]  # fmt: skip
+    for name, value, ok, expected in rules:
+        if not ok:
+            raise CheckpointError(
+                f"checkpoint's {name} is {value!r}, expected {expected}: the file is damaged "
+                "or was not written by `reloc train`",
+                file,
+            )
+    progress = payload.get("progress") or {}
+    for key, value in progress.items() if isinstance(progress, dict) else [("", progress)]:
+        number = isinstance(value, int | float) and not math.isnan(value) and value >= 0
+        if not number or (key == "train_seconds" and math.isinf(value)):
+            raise CheckpointError(
+                f"checkpoint's progress.{key} is {value!r}, expected a number >= 0: the "
+                "file is damaged or was not written by `reloc train`",
+                file,
+            )
 
 
 def _tensors(obj: Any, prefix: str) -> Iterator[tuple[str, torch.Tensor]]:

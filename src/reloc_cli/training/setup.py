@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from reloc_cli.devices import adam, resolve_memory_format, resolve_precision
+from reloc_cli.devices import adam, resolve_device, resolve_memory_format, resolve_precision
 from reloc_cli.errors import CheckpointError, ConfigError
 from reloc_cli.losses.options import LossOptions
 from reloc_cli.losses.terms import LossPlan
@@ -257,3 +257,13 @@ def _restore(run: TrainingRun) -> None:
         )
     if run.ranks.is_main:
         truncate_after(run.folder.metrics_file, run.iteration)
+
+
+def check_before_launch(config: TrainConfig) -> None:
+    """What ``setup_run`` checks before it builds anything (the run folder, the scene
+    file, the settings against the scene and the device), for ``reloc train --nproc``:
+    bad input is one line before N processes start, not one line from each."""
+    _check_run_dir(config)
+    scene = load_scene(config.scene_path)
+    config, _ = resolve_scene_height(config, scene)
+    guards.before_training(config, config.spec, scene, resolve_device(config.run.device))
