@@ -125,12 +125,11 @@ def check_output_file(
         raise OutputError(f"{option} {out} is a folder; give a file name")
     refuse_inputs(out, option, inputs)
     refuse_input_folders(out, option, input_folders, own)
-    if out.exists():
-        if own is not None and not own(out) and not overwrite:
-            raise OutputError(
-                f"{option} {out} exists and is not a {own_name} ({describe(out)}); "
-                "pass --overwrite to replace it, or choose another file"
-            )
+    if out.exists() and own is not None and not own(out) and not overwrite:
+        raise OutputError(
+            f"{option} {out} exists and is not a {own_name} ({describe(out)}); "
+            "pass --overwrite to replace it, or choose another file"
+        )
     probe_folder(out.parent, out)
 
 
