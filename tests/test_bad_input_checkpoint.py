@@ -1,9 +1,12 @@
-"""A checkpoint gone bad (issue 13), as `train --resume` and `localize` load it: NaN or
-inf in it, another architecture's weights, and a crafted file that would run code.
+"""A checkpoint gone bad (issues 13, 35), as `train --resume` and `localize` load it: NaN
+or inf in it, another architecture's weights, crafted numbers in it, and a crafted file
+that would run code.
 The checks every case makes are in helpers/bad_input.py."""
 
 from __future__ import annotations
 
+import pickle
+import warnings
 from pathlib import Path
 
 import pytest
@@ -74,4 +77,61 @@ def test_a_crafted_checkpoint_never_runs_code(box: BoxScene, tmp_path: Path) -> 
     torch.save({"format": "reloc-checkpoint", "payload": _RunsCode(marker)}, crafted)
     args = ["localize", "--scene", box.path, "--model", crafted.parent, "--out", tmp_path / "p.txt"]
     one_line(invoke(*args, "-q"), crafted, "not a readable checkpoint")
+    assert not marker.exists()
+
+
+def _set(payload: dict, key: str, value: object) -> None:
+    parts = key.split(".")
+    for part in parts[:-1]:
+        payload = payload[part]
+    payload[parts[-1]] = value
+
+
+CRAFTED_NUMBER_CASES = {
+    # name: (field, value, what the line says)
+    "image height 0": ("meta.image_height", 0, "meta.image_height is 0"),
+    "image height -8": ("meta.image_height", -8, "meta.image_height is -8"),
+    "image height not a multiple of 8": ("meta.image_height", 45, "meta.image_height is 45"),
+    "image width 0": ("meta.image_width", 0, "meta.image_width is 0"),
+    "an offset of NaN": ("meta.output_offset", [float("nan"), 0.0, 0.0], "meta.output_offset"),
+    "an unknown architecture": ("meta.arch", "huge", "meta.arch is 'huge'"),
+    "iteration -5": ("iteration", -5, "iteration is -5"),
+    "iteration as text": ("iteration", "5", "iteration is '5'"),
+    "world size 0": ("world_size", 0, "world_size is 0"),
+    "training seconds NaN": ("progress.train_seconds", float("nan"), "progress.train_seconds"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(CRAFTED_NUMBER_CASES))
+@pytest.mark.parametrize("command", ["localize", "train --resume"])
+def test_crafted_numbers_in_a_checkpoint_are_refused_on_load(
+    command: str, case: str, run_copy: Path, box: BoxScene, tmp_path: Path
+) -> None:
+    """Validated on load (issue 35, item 11): before, meta.image_height 0 was a cv2
+    traceback in localize, iteration -5 a ZeroDivisionError in train --resume."""
+    key, value, needle = CRAFTED_NUMBER_CASES[case]
+    payload = torch.load(run_copy / "checkpoint.pt", weights_only=True)
+    _set(payload, key, value)
+    torch.save(payload, run_copy / "checkpoint.pt")
+    if command == "localize":
+        args = ["localize", "--scene", box.path, "--model", run_copy, "--out", tmp_path / "p.txt"]
+    else:
+        args = ["train", box.path, "--out", run_copy, "--resume", "--iterations", "6"]
+    one_line(invoke(*args, "-q"), run_copy / "checkpoint.pt", needle, "not written by")
+    assert not (tmp_path / "p.txt").exists()
+
+
+def test_a_plain_pickle_is_one_line_and_no_warning(box: BoxScene, tmp_path: Path) -> None:
+    """A crafted pickle that is not torch's zip format: torch warned twice ("Detected
+    pickle protocol 4 ...") before the error; now the one line only, and no code ran."""
+    marker = tmp_path / "code-ran"
+    crafted = tmp_path / "run" / "checkpoint.pt"
+    crafted.parent.mkdir()
+    crafted.write_bytes(pickle.dumps(_RunsCode(marker), protocol=4))
+    args = ["localize", "--scene", box.path, "--model", crafted.parent, "--out", tmp_path / "p.txt"]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = invoke(*args, "-q")
+    one_line(result, crafted, "not a readable checkpoint")
+    assert [str(w.message) for w in caught] == []
     assert not marker.exists()

@@ -11,6 +11,11 @@ stop root), is in docs/reliability.md:
   patching, a folder path under a regular file (ENOTDIR);
 - a full disk: the temporary file of an atomic write is a link to /dev/full,
   so the kernel itself answers ENOSPC;
+- a disk that fills midway (issue 35): the file size limit (RLIMIT_FSIZE) of this
+  process, which, as a filling disk does, lets a write through in part and fails
+  the next (EFBIG, where the disk says ENOSPC); and, where this process may mount
+  one (root), a real tmpfs of a few hundred kB; for COLMAP, whose database aborts
+  the process on a full disk, the free space the OS reports (``shutil.disk_usage``);
 - SIGTERM: sent to this process by ``os.kill`` while a file is being written.
 """
 
@@ -18,9 +23,12 @@ from __future__ import annotations
 
 import errno
 import os
+import resource
 import shutil
 import signal
+import subprocess
 import tempfile
+from collections import namedtuple
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -298,3 +306,105 @@ def test_atomic_outputs_keep_the_mode(tmp_path: Path) -> None:
     path.chmod(0o640)
     write_text_atomic(path, "second\n")
     assert path.stat().st_mode & 0o777 == 0o640 and path.read_text() == "second\n"
+
+
+@pytest.fixture
+def file_size_limit() -> Any:
+    """``limit(n)``: writes past ``n`` bytes of a file fail (a short write, then EFBIG),
+    until the test ends; SIGXFSZ is ignored meanwhile so that the write only fails."""
+    soft, hard = resource.getrlimit(resource.RLIMIT_FSIZE)
+    handler = signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+
+    def limit(n: int) -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (n, hard))
+
+    yield limit
+    resource.setrlimit(resource.RLIMIT_FSIZE, (soft, hard))
+    signal.signal(signal.SIGXFSZ, handler)
+
+
+def test_a_checkpoint_write_cut_short_is_one_line(
+    box: BoxScene, tmp_path: Path, file_size_limit: Any
+) -> None:
+    """torch.save to a file that stops growing midway raised a RuntimeError of many
+    lines ("unexpected pos ..."); now one line, and no checkpoint half-written."""
+    run = tmp_path / "run"
+    file_size_limit(200_000)  # config.json and metrics.jsonl fit, the checkpoint does not
+    result = invoke("train", box.path, "--out", run, "--iterations", "2", *TINY)
+    file_size_limit(resource.RLIM_INFINITY)
+    line = one_line(result, run / "checkpoint.pt", "file too large")
+    assert line.endswith("no checkpoint was written yet")
+    assert not (run / "checkpoint.pt").exists() and not temporaries(tmp_path)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Any:
+    """``disk(kib)``: a folder on a tmpfs of that size (root only; skipped elsewhere)."""
+    mounts: list[Path] = []
+
+    def disk(kib: int) -> Path:
+        folder = tmp_path / f"disk{len(mounts)}"
+        folder.mkdir()
+        if os.geteuid() != 0 or shutil.which("mount") is None:
+            pytest.skip("mounting a small tmpfs needs root")
+        done = subprocess.run(
+            ["mount", "-t", "tmpfs", "-o", f"size={kib}k", "tmpfs", str(folder)],
+            capture_output=True,
+        )
+        if done.returncode != 0:
+            pytest.skip("this machine does not let the tests mount a tmpfs")
+        mounts.append(folder)
+        return folder
+
+    yield disk
+    for folder in mounts:
+        subprocess.run(["umount", str(folder)], check=False)
+
+
+def test_a_full_disk_at_the_first_checkpoint(box: BoxScene, small_disk: Any) -> None:
+    """The real fault: a run folder on a disk that fills while the checkpoint is written."""
+    run = small_disk(300) / "run"
+    line = one_line(invoke("train", box.path, "--out", run, "--iterations", "2", *TINY))
+    assert f"no space left writing {run / 'checkpoint.pt'}" in line
+    assert line.endswith("no checkpoint was written yet")
+    assert not (run / "checkpoint.pt").exists() and not temporaries(run)
+
+
+def test_a_full_disk_in_the_colmap_work_folder(dataset: Path, small_disk: Any) -> None:
+    """COLMAP's database aborts the whole process (SIGABRT and a C++ stack) on a full
+    disk: the free space is checked before COLMAP writes."""
+    workdir = small_disk(300) / "work"
+    args = ["prepare", dataset, "--out", workdir.parent / "s.h5", "--workdir", workdir, "-q"]
+    one_line(invoke(*args), f"no space left on {workdir}", "--workdir on another disk")
+
+
+_Usage = namedtuple("_Usage", "total used free")
+
+
+def test_colmap_needs_room_before_it_writes(
+    dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """As the OS reports it: 100 kB free where COLMAP's database would go."""
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: _Usage(10**9, 10**9 - 10**5, 10**5))
+    out, workdir = tmp_path / "s.h5", tmp_path / "work"
+    args = ["prepare", dataset, "--out", out, "--workdir", workdir, "-q"]
+    line = one_line(invoke(*args), f"no space left on {workdir}", "0.1 MB free")
+    assert "COLMAP's database" in line
+    assert not out.exists() and not (workdir / "database.db").exists()
+
+
+def test_colmap_failing_on_a_full_disk_is_one_line(
+    dataset: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """Where pycolmap raises (it cannot open its database on a disk that filled up
+    meanwhile), the error says the disk is full, not pycolmap's words."""
+    from reloc_cli.scene import colmap_steps, covis_colmap
+
+    def full(*args: Any, **kwargs: Any) -> None:
+        raise RuntimeError("No registered database factory succeeded.")
+
+    monkeypatch.setattr(colmap_steps, "match", full)
+    monkeypatch.setattr(covis_colmap, "free_bytes", lambda folder: 4096)
+    workdir = tmp_path / "work"
+    args = ["prepare", dataset, "--out", tmp_path / "s.h5", "--workdir", workdir, "-q"]
+    one_line(invoke(*args), f"no space left on {workdir}", "COLMAP's work folder")

@@ -137,3 +137,37 @@ def test_prepare_rejects_image_names_before_any_work(case: str, tmp_path: Path) 
     out = tmp_path / "s.h5"
     one_line(invoke("prepare", tmp_path / "data", "--out", out, "-q"), needle, "rename the file")
     assert not out.exists() and not (tmp_path / "s.colmap").exists()
+
+
+@pytest.mark.parametrize("kinds", [("color.png", "pose.txt", "depth.png"), ("pose.txt",),
+                                   ("color.png",)], ids=["all files", "pose", "image"])  # fmt: skip
+def test_a_7scenes_frame_name_with_a_space(kinds: tuple[str, ...], tmp_path: Path) -> None:
+    """`frame 000001.color.png` was left out with no word (15 frames instead of 16;
+    issue 35, item 5): now one line naming the file, before any work."""
+    make_7scenes(tmp_path / "seven")
+    for kind in kinds:
+        old = tmp_path / "seven" / "seq-01" / f"frame-000001.{kind}"
+        old.rename(old.with_name(f"frame 000001.{kind}"))
+    out = tmp_path / "s.h5"
+    name = f"frame 000001.{kinds[0]}"
+    args = ["prepare", tmp_path / "seven", "--out", out, "--covis", "none", "-q"]
+    one_line(invoke(*args), name, "has a space", "rename the file")
+    assert not out.exists()
+
+
+BAD_OPTION_CASES = {
+    # issue 35, items 6 and 9: accepted silently, or a COLMAP check and a traceback,
+    # before every option was a checked field
+    "--target-height 0": (["--target-height", "0"], "--target-height must be at least 16"),
+    "--target-height -5": (["--target-height", "-5"], "--target-height must be at least 16"),
+    "--sift-peak-threshold -1": (["--sift-peak-threshold", "-1"],
+                                 "--sift-peak-threshold must be positive"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(BAD_OPTION_CASES))
+def test_prepare_bad_option_values(case: str, dataset: Path, tmp_path: Path) -> None:
+    extra, needle = BAD_OPTION_CASES[case]
+    out = tmp_path / "s.h5"
+    one_line(invoke("prepare", dataset, "--out", out, *extra, "-q"), needle)
+    assert not out.exists() and not (tmp_path / "s.colmap").exists()

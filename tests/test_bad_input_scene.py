@@ -1,5 +1,6 @@
-"""A prepared scene gone bad (issue 13): a truncated image after prepare (train and
-localize), a flipped byte anywhere in the scene file, and files of the first schema.
+"""A prepared scene gone bad (issues 13, 35): a truncated image after prepare (train and
+localize), a flipped byte anywhere in the scene file (in an array or in the metadata),
+a frame that cannot be a camera, and files of the first schema.
 The checks every case makes are in helpers/bad_input.py."""
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import h5py
 import numpy as np
 import pytest
 
-from helpers.bad_input import BAD_INPUT_BOX, invoke, one_line, truncate
+from helpers.bad_input import BAD_INPUT_BOX, gt_poses, invoke, one_line, truncate
 from helpers.box_scene import BoxScene, build_box_scene
 from helpers.cli import TINY
 from reloc_cli.errors import SceneFileError
@@ -123,3 +124,76 @@ def test_schema_1_files_stay_readable(box: BoxScene, tmp_path: Path) -> None:
 
         src.visititems(copy)
     assert _same_scene(load_scene(old), load_scene(box.path))
+
+
+def _flip_object_header(path: Path, name: str) -> None:
+    """Flip a byte inside the object header of group or dataset ``name`` (HDF5 keeps a
+    checksum of each header, checked when the object is opened)."""
+    with h5py.File(path, "r") as h5:
+        address = h5py.h5o.get_info(h5[name].id).addr
+    data = bytearray(path.read_bytes())
+    data[address + 20] ^= 0x10
+    path.write_bytes(bytes(data))
+
+
+@pytest.mark.parametrize("name", [S.FRAMES, S.NEIGHBOURS, S.COVIS, f"{S.FRAMES}/{S.FRAME_K}"])
+def test_damaged_metadata_names_the_group(name: str, box: BoxScene, tmp_path: Path) -> None:
+    """A flipped byte in an object header: "corrupt scene file (checksum)" naming the
+    group, not h5py's "missing 'Unable to synchronously open object (...)'" (item 12)."""
+    bad = Path(shutil.copyfile(box.path, tmp_path / "scene.h5"))
+    _flip_object_header(bad, name)
+    with pytest.raises(SceneFileError, match=f"corrupt scene file \\(checksum\\): /{name} fails"):
+        load_scene(bad)
+    line = one_line(invoke("train", bad, "--out", tmp_path / "run", *TINY), bad, f"/{name} ")
+    assert "re-run `reloc prepare`" in line and "Unable to" not in line
+
+
+def _edit_frames(path: Path, dataset: str, row: int, edit: Any) -> None:
+    with h5py.File(path, "r+") as h5:
+        values = h5[f"{S.FRAMES}/{dataset}"][()]
+        edit(values[row])
+        h5[f"{S.FRAMES}/{dataset}"][...] = values
+
+
+def _negative_focal(K: np.ndarray) -> None:
+    K[0, 0] = -K[0, 0]
+
+
+def _zero_fy(K: np.ndarray) -> None:
+    K[1, 1] = 0.0
+
+
+def _skewed_last_row(K: np.ndarray) -> None:
+    K[2, 0] = 0.5
+
+
+def _scaled_rotation(T: np.ndarray) -> None:
+    T[:3, :3] *= 2.0
+
+
+CAMERA_CASES = {
+    "a negative focal length": (S.FRAME_K, _negative_focal, "focal length <= 0"),
+    "a zero focal length": (S.FRAME_K, _zero_fy, "focal length <= 0"),
+    "a K whose last row is not 0 0 1": (S.FRAME_K, _skewed_last_row, "last row"),
+    "a pose that is not rigid": (S.FRAME_WORLD_FROM_CAM, _scaled_rotation, "not a rigid"),
+}
+
+
+@pytest.mark.parametrize("command", ["train", "localize", "report"])
+@pytest.mark.parametrize("case", list(CAMERA_CASES))
+def test_an_impossible_camera_names_file_and_frame(
+    case: str, command: str, box: BoxScene, trained: Path, tmp_path: Path
+) -> None:
+    """A scene file (checksums intact) whose frame cannot be a camera (item 13): one
+    line naming the file and the frame, whatever command reads it."""
+    dataset, edit, needle = CAMERA_CASES[case]
+    bad = Path(shutil.copyfile(box.path, tmp_path / "scene.h5"))
+    row = next(i for i, f in enumerate(box.scene.frames) if f.split == "test")
+    _edit_frames(bad, dataset, row, edit)
+    args = {
+        "train": ["train", bad, "--out", tmp_path / "run", *TINY],
+        "localize": ["localize", "--scene", bad, "--model", trained, "--out", tmp_path / "p.txt"],
+        "report": ["report", gt_poses(box, tmp_path / "gt.txt"), "--scene", bad],
+    }[command]
+    frame = box.scene.frames[row].name
+    one_line(invoke(*args), bad, f"frame {frame} ", needle)

@@ -1,6 +1,7 @@
-"""Bad input to `reloc train` (issue 13): settings that cannot fit in memory, a run folder
-holding files it did not write, a scene without co-visibility for the multi-view loss,
-stop signals, leftover temporaries and the loss's spelling. Each case is one row; the
+"""Bad input to `reloc train` (issues 13, 35): settings that cannot fit in memory, a run
+folder holding files it did not write, a scene without co-visibility for the multi-view
+loss, stop signals, leftover temporaries, the loss's spelling, a negative seed, and bad
+input to a data-parallel launch (--nproc). Each case is one row; the
 checks every case makes are in helpers/bad_input.py."""
 
 from __future__ import annotations
@@ -13,8 +14,10 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 import pytest
+import torch
 
 from helpers.bad_input import BAD_INPUT_BOX, digest, invoke, one_line
 from helpers.box_scene import BoxScene
@@ -142,3 +145,71 @@ def test_loss_spelling_is_stored_canonically(box: BoxScene, tmp_path: Path) -> N
     result = invoke("train", box.path, "--out", run, "--resume", "--loss", "ang+photo",
                     "--iterations", "3", "-q")  # fmt: skip
     assert result.exit_code == 0, result.output
+
+
+def test_train_seed_must_not_be_negative(box: BoxScene, tmp_path: Path) -> None:
+    """A numpy ValueError before options were checked fields (issue 35, item 8)."""
+    args = ["train", box.path, "--out", tmp_path / "run", "--seed", "-1", *TINY]
+    one_line(invoke(*args), "--seed must be >= 0, got -1")
+    assert not (tmp_path / "run").exists()
+
+
+def _flipped_scene(box: BoxScene, tmp: Path) -> Path:
+    bad = Path(shutil.copyfile(box.path, tmp / "flipped.h5"))
+    with h5py.File(bad, "r") as h5:
+        address = h5py.h5o.get_info(h5["frames"].id).addr
+    data = bytearray(bad.read_bytes())
+    data[address + 20] ^= 0x10
+    bad.write_bytes(bytes(data))
+    return bad
+
+
+def _crafted_resume(run: Path) -> None:
+    payload = torch.load(run / "checkpoint.pt", weights_only=True)
+    payload["iteration"] = -5
+    torch.save(payload, run / "checkpoint.pt")
+
+
+NPROC_CASES = {
+    # name: (extra arguments, what the line says)
+    "a damaged scene file": ([], "corrupt scene file (checksum)"),
+    "a text file as scene": ([], "not an HDF5 file"),
+    "someone's config.json in --out": ([], "config.json"),
+    "a run folder that already holds a checkpoint": ([], "pass --resume"),
+    "a crafted checkpoint to resume": (["--resume"], "iteration is -5"),
+    "a setting that cannot fit": (["--image-height", "100000"], "needs about"),
+}
+
+
+def _nproc_inputs(case: str, box: BoxScene, tmp: Path, run: Path) -> tuple[Path, Path]:
+    """The scene file and run folder of an NPROC_CASES row."""
+    if case == "a damaged scene file":
+        return _flipped_scene(box, tmp), tmp / "new"
+    if case == "a text file as scene":
+        (tmp / "notes.txt").write_text("hi\n")
+        return tmp / "notes.txt", tmp / "new"
+    if case == "someone's config.json in --out":
+        (tmp / "mine").mkdir()
+        (tmp / "mine" / "config.json").write_text('{"project": "mine"}\n')
+        return box.path, tmp / "mine"
+    if case == "a crafted checkpoint to resume":
+        _crafted_resume(run)
+    if case in ("a crafted checkpoint to resume", "a run folder that already holds a checkpoint"):
+        return box.path, run
+    return box.path, tmp / "new"
+
+
+@pytest.mark.parametrize("case", list(NPROC_CASES))
+def test_nproc_checks_its_inputs_before_starting_processes(
+    case: str, box: BoxScene, run_copy: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """`train --nproc 2` with bad input: one line from the launcher, before torchrun
+    starts (not one from each process and a third suggesting --resume)."""
+    from reloc_cli.cli import torchrun
+
+    extra, needle = NPROC_CASES[case]
+    scene, out = _nproc_inputs(case, box, tmp_path, run_copy)
+    monkeypatch.setattr(torchrun, "run_torchrun", lambda *a, **k: pytest.fail("torchrun ran"))
+    args = ["train", scene, "--out", out, "--nproc", "2", "--iterations", "2", *TINY, *extra]
+    line = one_line(invoke(*args), needle)
+    assert "data-parallel training failed" not in line

@@ -181,3 +181,128 @@ def test_localize_camera_needs_a_map(tmp_path):
         ],
     )
     assert "no map.json: not a dataset written by `reloc map`" in _one_error_line(result)
+
+
+# --- issue 35: noise around the one line, options and files checked before any work ---
+
+
+def test_a_text_file_named_mp4_is_one_line_without_ffmpeg_noise(tmp_path, capfd):
+    """FFmpeg (inside OpenCV) printed "moov atom not found" straight to fd 2."""
+    bad = tmp_path / "holiday.mp4"
+    bad.write_text("this is not a video\n")
+    capfd.readouterr()
+    line = _one_error_line(_map(bad, "--out", tmp_path / "out"))
+    assert "holiday.mp4: cannot open as a video" in line
+    assert capfd.readouterr().err == ""
+
+
+def test_three_identical_photos_are_one_line_without_colmap_noise(tmp_path, capfd):
+    """COLMAP logged three ERROR lines (glog, fd 2) before reloc's own line."""
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(folder / f"img{i}.png"), _texture(0))
+    capfd.readouterr()
+    line = _one_error_line(_map(folder, "--out", tmp_path / "out"))
+    assert "registered in the largest model" in line
+    assert capfd.readouterr().err == ""
+
+
+def test_files_that_are_not_photos_are_skipped(tmp_path):
+    """Notes, sidecars and sub-folders beside the photos are not counted as images."""
+    from reloc_cli.mapping.source import scan_folder
+
+    folder = tmp_path / "photos"
+    (folder / "sub").mkdir(parents=True)
+    for i in range(3):
+        cv2.imwrite(str(folder / f"img{i}.jpg"), _texture(i))
+    cv2.imwrite(str(folder / "sub" / "inner.jpg"), _texture(5))
+    for name in ("notes.txt", ".DS_Store", "img0.xmp", "Thumbs.db"):
+        (folder / name).write_bytes(b"\0\1 not a photo")
+    assert [p.name for p in scan_folder(folder, False).images] == [
+        "img0.jpg",
+        "img1.jpg",
+        "img2.jpg",
+    ]
+    (folder / "img2.jpg").unlink()
+    line = _one_error_line(_map(folder, "--out", tmp_path / "out"))
+    assert "photos: folder holds 2 images" in line  # the other files are not images
+
+
+def test_mixed_sizes_pass_with_resize(tmp_path):
+    from reloc_cli.mapping.source import scan_folder
+
+    folder = tmp_path / "photos"
+    folder.mkdir()
+    for i in range(3):
+        cv2.imwrite(str(folder / f"img{i}.png"), _texture(i))
+    cv2.imwrite(str(folder / "odd.png"), _texture(9, 200, 150))
+    info = scan_folder(folder, allow_mixed_sizes=True)
+    assert sorted(set(info.sizes)) == [(160, 120), (200, 150)]
+
+
+def _photos(tmp_path: Path, n: int = 3) -> Path:
+    folder = tmp_path / "photos"
+    folder.mkdir(parents=True)
+    for i in range(n):
+        cv2.imwrite(str(folder / f"img{i}.png"), _texture(i))
+    return folder
+
+
+KNOWN_DISTANCE_CASES = {
+    "a negative distance": (["img0.png", "img1.png", " -1"], "--known-distance must be"),
+    "a zero distance": (["img0.png", "img1.png", "0"], "--known-distance must be"),
+    "NaN": (["img0.png", "img1.png", "nan"], "--known-distance must be"),
+    "infinity": (["img0.png", "img1.png", "inf"], "--known-distance must be"),
+    "one image twice": (["img0.png", "img0.png", "2"], "two different images"),
+}
+
+
+@pytest.mark.parametrize("case", list(KNOWN_DISTANCE_CASES))
+def test_bad_known_distance(tmp_path, case):
+    """Checked with the options (they used to fail after the whole SfM)."""
+    values, message = KNOWN_DISTANCE_CASES[case]
+    out = tmp_path / "out"
+    line = _one_error_line(_map(_photos(tmp_path), "--out", out, "--known-distance", *values))
+    assert message in line and not out.exists()
+
+
+def test_known_distance_takes_three_values(tmp_path):
+    """IMG_A IMG_B METRES after the flag: the options parse (the photos are what fails)."""
+    line = _one_error_line(
+        _map(_photos(tmp_path, 2), "--out", tmp_path / "o", "--known-distance", "a", "b", "2.5")
+    )
+    assert "folder holds 2 images" in line
+    result = _map(_photos(tmp_path / "x"), "--out", tmp_path / "o", "--known-distance", "a", "b",
+                  "far")  # fmt: skip
+    assert result.exit_code == 2 and "Traceback" not in result.output  # Typer's usage error
+
+
+@pytest.mark.parametrize("value", ["nan", "inf", " -2"])
+def test_bad_scale(tmp_path, value):
+    line = _one_error_line(_map(_photos(tmp_path), "--out", tmp_path / "o", "--scale", value))
+    assert "--scale must be a positive number" in line
+
+
+ALIGN_TO_CASES = {
+    "a missing file": (None, "positions file not found"),
+    "a binary file": (lambda p: p.write_bytes(bytes(range(256))), "binary"),
+    "a line of three fields": (lambda p: p.write_text("img0.png 1 2\n"), ":1: expected 'NAME X Y Z'"),
+    "a line that is not numbers": (lambda p: p.write_text("img0.png a b c\n"), ":1: not a number"),
+    "NaN in a position": (lambda p: p.write_text("img0.png nan 0 0\n"), ":1: NaN or inf"),
+    "one image twice": (lambda p: p.write_text("img0.png 0 0 0\nimg0.png 1 0 0\n"), ":2:"),
+    "an empty file": (lambda p: p.write_text("# nothing\n"), "lists no images"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("case", list(ALIGN_TO_CASES))
+def test_bad_align_to_file(tmp_path, case):
+    """Read before any work (it used to be read after the whole SfM)."""
+    write, message = ALIGN_TO_CASES[case]
+    positions = tmp_path / "positions.txt"
+    if write is not None:
+        write(positions)
+    out = tmp_path / "out"
+    line = _one_error_line(_map(_photos(tmp_path), "--out", out, "--align-to", positions))
+    assert "positions.txt" in line and message in line
+    assert not (out / "map-work").exists()

@@ -62,6 +62,16 @@ def test_truncated_image_fails_in_load_rgb(seven):
     assert "cannot decode" in err.message
 
 
+@pytest.mark.parametrize("name", ["frame 000001.color.png", "frame_000001.pose.txt",
+                                  "frame-0001a.depth.png"])  # fmt: skip
+def test_7scenes_frame_name_that_would_be_dropped(seven, name):
+    """A frame file not named frame-<number>.<kind> was left out silently (issue 35)."""
+    kind = name.split(".", 1)[1]
+    (seven / "seq-01" / f"frame-000001.{kind}").rename(seven / "seq-01" / name)
+    err = _read_error(seven)
+    assert err.path.name == name and "rename the file" in err.message
+
+
 def test_7scenes_pose_file_missing(seven):
     (seven / "seq-02" / "frame-000000.pose.txt").unlink()
     err = _read_error(seven)
