@@ -154,10 +154,11 @@ def register(app: typer.Typer) -> None:
         run_paths, extra_tokens = split_run_tokens(runs, bool(thresholds))
         if plot is not None:
             check_plot_path(plot)  # fail before any work when matplotlib is missing
-        inputs = report_inputs(run_paths, scene or (), gt or (), model)
-        for path, option in ((plot, "--plot"), (html, "--html")):
-            if path is not None:  # never over an input; the folder writable before any work
-                check_output_file(path, option, inputs=inputs, overwrite=True)
+        if plot is not None or html is not None:
+            inputs = report_inputs(run_paths, scene or (), gt or (), model)
+            for path, option in ((plot, "--plot"), (html, "--html")):
+                if path is not None:  # never over an input; writable before any work
+                    check_output_file(path, option, inputs=inputs, overwrite=True)
         if plot is not None and html is not None and same_file_name(plot, html):
             raise ConfigError(f"--plot and --html both name {html}: give two files")
         preloaded = None
