@@ -3,8 +3,9 @@
 This module is the driver: it checks the inputs and outputs, batches the queries
 by network input size, runs each through the per-image step
 (``localization.step``: network, solver, photometric refinement; or the SIFT
-baseline), and writes the pose file and its JSON side file. How an image meets
-the network (resizing, K, output cells) is ``model.inference``'s.
+baseline), and writes the pose file and its JSON side file. A loose image that
+cannot be read costs only itself: it is written as ``failed:unreadable-image``.
+How an image meets the network (resizing, K, output cells) is ``model.inference``'s.
 """
 
 from __future__ import annotations
