@@ -91,10 +91,15 @@ def test_ctrl_c_saves_and_exits_130(
 
 def test_a_run_cut_short_by_the_cap_says_what_it_costs() -> None:
     from reloc_cli.cli.train_summary import iterations_text
+    from reloc_cli.training.validation import ValidationResult
 
     assert iterations_text(16000, 16000, None, 14.0) == "16,000 / 16,000"
     assert iterations_text(12000, 16000, None, 14.0) == (
-        "12,000 / 16,000 (the 14-minute cap came first)"
+        "12,000 / 16,000 (the 14-minute cap came first; a larger --cap-minutes runs more)"
+    )
+    seen = ValidationResult(20, 0.35, 0.081, 1.5, 0)
+    assert "validation then 35% within 5cm/5°, median 8.1 cm" in iterations_text(
+        12000, 16000, None, 14.0, seen
     )
     short = iterations_text(7000, 16000, None, 14.0)
     assert short.startswith("7,000 / 16,000 (the 14-minute cap came first; ")

@@ -339,6 +339,9 @@ def test_time_cap_ends_a_long_step_schedule_on_time(box: BoxScene, tmp_path: Pat
     rows = [json.loads(x) for x in (tmp_path / "run" / "metrics.jsonl").read_text().splitlines()]
     lrs = [r["lr"] for r in rows if "lr" in r]
     assert lrs[-1] < 0.2 * max(lrs)  # decayed over the cap, not over the 10**6 steps
+    # the run folder says the cap cut it short, and where
+    cut = json.loads((tmp_path / "run" / "config.json").read_text())["result"]["cut_short_by_cap"]
+    assert cut == {"cap_minutes": 0.05, "steps_reached": result.iteration, "steps_planned": 10**6}
 
 
 def test_resume_with_a_new_length_drops_the_cap(box: BoxScene, tmp_path: Path) -> None:

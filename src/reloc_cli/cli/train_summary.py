@@ -16,25 +16,35 @@ from reloc_cli.training.run_folder import RunFolder
 
 if TYPE_CHECKING:
     from reloc_cli.training.result import TrainResult
+    from reloc_cli.training.validation import ValidationResult
 
 SHORT_RUN_SHARE = 0.5
 """A capped run that reached less than this share of its steps says so in its summary."""
 
 
-def iterations_text(done: int, iterations: int, minutes: float | None, cap: float | None) -> str:
-    """The summary's iterations row: of the steps asked for, or of the time budget."""
+def iterations_text(
+    done: int,
+    iterations: int,
+    minutes: float | None,
+    cap: float | None,
+    validation: ValidationResult | None = None,
+) -> str:
+    """The summary's iterations row: of the steps asked for, or of the time budget; a
+    run the cap cut short says so, with what its validation frames reached then."""
     if minutes is not None:
         return f"{done:,} in a {minutes:g}-minute budget"
     if cap is not None and done < iterations:
         text = f"{done:,} / {iterations:,} (the {cap:g}-minute cap came first"
+        if validation is not None:
+            text += (
+                f"; validation then {100 * validation.within_5cm_5deg:.0f}% within 5cm/5°, "
+                f"median {100 * validation.median_t_m:.1f} cm"
+            )
         if done < iterations * SHORT_RUN_SHARE:
             # docs/results.md, "The demo": with half the fast recipe's steps or fewer
-            # the network's poses fall out of the refinement's reach
-            text += (
-                "; with under half its steps the demo localized far worse "
-                "(docs/results.md): a larger --cap-minutes runs more"
-            )
-        return text + ")"
+            # the network's poses fall far from the refinement's reach
+            text += "; with under half its steps a network localizes far worse"
+        return text + "; a larger --cap-minutes runs more)"
     return f"{done:,} / {iterations:,}"
 
 
@@ -61,7 +71,13 @@ def summary_table(result: TrainResult) -> Table:
         ("training frames", frames),
         (
             "iterations",
-            iterations_text(result.iteration, optim.iterations, optim.minutes, optim.cap_minutes),
+            iterations_text(
+                result.iteration,
+                optim.iterations,
+                optim.minutes,
+                optim.cap_minutes,
+                result.last_validation,
+            ),
         ),
         (
             "this run",

@@ -308,6 +308,7 @@ def _loop(run: TrainingRun, progress: ProgressSink) -> TrainResult:
         config=config,
         world_size=run.ranks.world_size,
         input_note=run.height_choice.describe() if run.height_choice is not None else None,
+        last_validation=run.last_validation,
     )
 
 
@@ -335,6 +336,7 @@ def _maybe_validate(
     result = run.validator(run.net)
     record = {"iteration": done, "wall_s": round(run.elapsed_s, 3), **result.to_metrics()}
     append_metrics(log_path, record)
+    run.last_validation = result
     if result.better_than(run.best):
         run.best = result
     return result

@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from reloc_cli.training.config import TrainConfig
+from reloc_cli.training.validation import ValidationResult
 
 if TYPE_CHECKING:
     from reloc_cli.training.setup import TrainingRun
@@ -42,6 +43,7 @@ class TrainResult:
     world_size: int = 1  # processes of a data-parallel run; batch_size is per process
     input_note: str | None = None  # how the input height was chosen from the scene (fast)
     validation_frames: int = 0  # of num_train_frames, held out for validation (--val-frames)
+    last_validation: ValidationResult | None = None  # the latest validation of this call
 
 
 def result_summary(run: TrainingRun, result: TrainResult) -> dict:
@@ -55,6 +57,20 @@ def result_summary(run: TrainingRun, result: TrainResult) -> dict:
     }
     if run.best is not None:
         summary["best_validation"] = run.best.to_metrics()
+    optim = run.config.optim
+    if (
+        optim.minutes is None
+        and optim.cap_minutes is not None
+        and result.iteration < optim.iterations
+    ):
+        cut = {
+            "cap_minutes": optim.cap_minutes,
+            "steps_reached": result.iteration,
+            "steps_planned": optim.iterations,
+        }
+        if run.last_validation is not None:
+            cut["validation"] = run.last_validation.to_metrics()
+        summary["cut_short_by_cap"] = cut
     if result.input_note is not None:
         summary["input_height"] = result.input_note
     return summary

@@ -53,6 +53,7 @@ class TrainingRun:
     height_choice: HeightChoice | None = None  # the input height chosen from the scene
     validator: Validator | None = None
     best: ValidationResult | None = None
+    last_validation: ValidationResult | None = None  # this call's latest
     iteration: int = 0
     last_checkpoint: int | None = None
     stepping: bool = False  # inside optimizer.step: the weights are half updated
