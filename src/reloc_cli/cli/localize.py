@@ -29,7 +29,7 @@ Writes one line per image (name qw qx qy qz tx ty tz inliers ms status: cam_from
 
 --method sift runs the classical localizer instead (SIFT of each image matched to the points prepare triangulated, pycolmap PnP-RANSAC), so `reloc report` can show the two side by side.
 
-Examples: reloc localize --scene scene.h5 --split test --model run/ --out poses.txt | reloc localize 'img/*.png' --focal 525 --model run/ --out poses.txt --solver opencv | reloc localize --scene scene.h5 --method sift --out sift.txt | reloc localize new-photos/ --camera my-scene/ --model run/ --out poses.txt
+Examples: reloc localize --scene scene.h5 --split test --model run/ --out poses.txt | reloc localize 'img/*.png' --focal 525 --model run/ --out poses.txt --solver opencv | reloc localize --scene scene.h5 --method sift --out sift.txt | reloc localize new-photos/ --model run/ --out poses.txt (the camera and refinement references of the scene the run was trained on; --camera, --K, --focal and --references override them)
 """
 
 

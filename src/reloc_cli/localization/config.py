@@ -46,7 +46,14 @@ class LocalizeConfig:
         None, "Run folder (or checkpoint.pt, best.pt) of `reloc train`; not used by --method sift."
     )
     images: tuple[str, ...] = ()
-    scene: Path | None = option(None, "Scene file of `reloc prepare`; localize its --split.")
+    scene: Path | None = option(
+        None, "Scene file of `reloc prepare`; localize its --split. Another scene than the "
+        "model's is refused (see --other-scene).",
+    )  # fmt: skip
+    other_scene: bool = option(
+        False, "Localize --scene even when it is not the scene the model was trained on.",
+        flag="--other-scene",
+    )  # fmt: skip
     split: str = option("test", "Split of --scene.")
     focal: float | None = option(
         None, "Focal length (px) of loose images; principal point at the image centre.",
@@ -58,7 +65,7 @@ class LocalizeConfig:
     )  # fmt: skip
     camera: Path | None = option(
         None, "Loose images from the camera of a `reloc map` dataset: its calibration, images "
-        "undistorted as the map's were.",
+        "undistorted as the map's were.", none="the camera of the model's scene",
     )  # fmt: skip
     method: str = option(
         "network", "network: the learned localizer (--model); sift: the classical SIFT + PnP "
@@ -75,7 +82,7 @@ class LocalizeConfig:
     )  # fmt: skip
     references: Path | None = option(
         None, "Scene file whose training frames refine the poses of loose images.",
-        none="--scene",
+        none="--scene, else the scene the model was trained on",
     )  # fmt: skip
     solver: str = option("ours", "Pose solver: " + ", ".join(SOLVERS) + ".", check=one_of(SOLVERS))
     solver_options: SolverOptions = field(default_factory=SolverOptions)

@@ -18,7 +18,8 @@ import numpy as np
 
 from reloc_cli.data.files import centre_K, image_size
 from reloc_cli.errors import ConfigError, InputError
-from reloc_cli.mapping.camera import camera_for_size, map_cameras
+from reloc_cli.localization.run_scene import NO_SCENE, RunScene
+from reloc_cli.mapping.camera import MapCamera, camera_for_size, map_cameras
 from reloc_cli.scene.io import load_scene
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp")
@@ -93,20 +94,32 @@ def loose_images(
     focal: float | None,
     intrinsics: tuple[float, float, float, float] | None,
     camera_dataset: Path | None = None,
+    run: RunScene = NO_SCENE,
 ) -> list[QueryImage]:
     """Loose images with intrinsics from ``--focal`` (principal point at the image
     centre, ((W - 1) / 2, (H - 1) / 2)), ``--K fx,fy,cx,cy`` (for every image) or
-    ``--camera DATASET`` (the camera a `reloc map` estimated; images are undistorted)."""
+    ``--camera DATASET`` (the camera a `reloc map` estimated; images are undistorted);
+    with none of them, from the scene the run was trained on (``run``:
+    ``localization.run_scene``)."""
     given = sum(v is not None for v in (focal, intrinsics, camera_dataset))
-    if given == 0:
-        raise ConfigError(
-            "loose images need intrinsics: pass --focal F or --K fx,fy,cx,cy, or --camera "
-            "MAP_DATASET (or localize a prepared scene with --scene)"
-        )
     if given > 1:
         raise ConfigError("pass one of --focal, --K and --camera")
+    if given == 0:
+        if run.record is not None and run.record.cameras:
+            return _camera_images(patterns, run.cameras, "the run's scene")
+        if run.record is not None and run.record.intrinsics:
+            return _run_intrinsics_images(patterns, run)
+        why = (
+            ""
+            if run.record is None
+            else f" (the model's scene {run.describe()} has no one camera to lend them)"
+        )
+        raise ConfigError(
+            f"loose images need intrinsics{why}: pass --focal F or --K fx,fy,cx,cy, or "
+            "--camera MAP_DATASET (or localize a prepared scene with --scene)"
+        )
     if camera_dataset is not None:
-        return _map_camera_images(patterns, Path(camera_dataset))
+        return _camera_images(patterns, map_cameras(Path(camera_dataset)), "--camera")
     if focal is not None and not (np.isfinite(focal) and focal > 0):
         raise ConfigError(f"--focal must be a positive number of pixels, got {focal}")
     paths = expand_image_paths(patterns)
@@ -138,14 +151,43 @@ def scene_images(scene_path: Path, split: str) -> tuple[list[QueryImage], str]:
     return queries, scene.name
 
 
-def _map_camera_images(patterns: list[str] | tuple[str, ...], dataset: Path) -> list[QueryImage]:
+def _camera_images(
+    patterns: list[str] | tuple[str, ...], cameras: list[MapCamera], source: str
+) -> list[QueryImage]:
     """Loose images taken with a map's camera: K and size of their undistorted version."""
-    cameras = map_cameras(dataset)
     paths = expand_image_paths(patterns)
     queries = []
     for name, path in zip(_names(paths), paths, strict=True):
         width, height = image_size(path)
-        camera = camera_for_size(cameras, width, height, path)
+        camera = camera_for_size(cameras, width, height, path, source)
         u = camera.undistorted
         queries.append(QueryImage(name, path, u.K, u.width, u.height, camera))
+    return queries
+
+
+def _run_intrinsics_images(
+    patterns: list[str] | tuple[str, ...], run: RunScene
+) -> list[QueryImage]:
+    """Loose images of the size of the run's training frames, with their shared K."""
+    assert run.record is not None
+    by_size: dict[tuple[int, int], list[np.ndarray]] = {}
+    for entry in run.record.intrinsics:
+        size = (int(entry["width"]), int(entry["height"]))
+        by_size.setdefault(size, []).append(np.asarray(entry["K"], np.float64))
+    paths = expand_image_paths(patterns)
+    queries = []
+    for name, path in zip(_names(paths), paths, strict=True):
+        width, height = image_size(path)
+        fits = by_size.get((width, height), [])
+        if len(fits) != 1:
+            sizes = ", ".join(f"{w}x{h}" for w, h in sorted(by_size))
+            why = (
+                f"the model's scene {run.describe()} has {len(fits)} cameras of that size"
+                if fits
+                else f"the model's scene {run.describe()} was trained on {sizes} frames"
+            )
+            raise InputError(
+                f"image is {width}x{height}; {why}: pass --K fx,fy,cx,cy or --focal F", path
+            )
+        queries.append(QueryImage(name, path, fits[0], width, height))
     return queries

@@ -29,6 +29,13 @@ from reloc_cli.localization.inputs import QueryImage, loose_images, scene_images
 from reloc_cli.localization.output_checks import check_pose_outputs
 from reloc_cli.localization.photometric import PhotometricRefiner
 from reloc_cli.localization.pose_file import write_pose_file
+from reloc_cli.localization.run_scene import (
+    NO_SCENE,
+    RunScene,
+    check_scene_flag,
+    read_run_scene,
+    run_references,
+)
 from reloc_cli.localization.step import (
     FrameResult,
     ImageLoader,
@@ -74,7 +81,7 @@ class LocalizeSummary:
         return float(np.median([f.solver_ms for f in self.frames])) if self.frames else 0.0
 
 
-def _queries(config: LocalizeConfig) -> tuple[list[QueryImage], str | None]:
+def _queries(config: LocalizeConfig, run: RunScene) -> tuple[list[QueryImage], str | None]:
     if config.scene is not None:
         if config.images:
             raise ConfigError("pass images or --scene, not both")
@@ -86,7 +93,8 @@ def _queries(config: LocalizeConfig) -> tuple[list[QueryImage], str | None]:
         return queries[:: config.every], name
     if not config.images:
         raise ConfigError("nothing to localize: pass image files, folders or globs, or --scene")
-    return loose_images(config.images, config.focal, config.intrinsics, config.camera), None
+    queries = loose_images(config.images, config.focal, config.intrinsics, config.camera, run)
+    return queries, None
 
 
 def _batches(queries: list[QueryImage], image_height: int, batch_size: int) -> Iterator[list[int]]:
@@ -121,7 +129,10 @@ def localize(
     load_image = image_loader or default_image_loader
 
     check_config(config)
-    queries, scene_name = _queries(config)
+    run = read_run_scene(config.model) if config.method == "network" else NO_SCENE
+    check_scene_flag(run, config.scene, config.other_scene)
+    queries, scene_name = _queries(config, run)
+    references = references_path(config, run)
     check_pose_outputs(
         config.out,
         side_file_path(config.out),
@@ -145,12 +156,14 @@ def localize(
             path = require_model(config.model)
             device = resolve_device(config.device)
             model = (model_loader or default_model_loader)(path, device)
-            frames = _localize_network(config, queries, model, done, load_image)
+            frames = _localize_network(config, queries, model, done, load_image, references)
             method_info = {}
     summary = LocalizeSummary(Path(config.out), side_file_path(config.out), frames)
     total_s = time.perf_counter() - t_start
     write_pose_file(summary.out, [f.record for f in frames])
-    side = _side_content(config, model, scene_name, summary, total_s, device, method_info)
+    side = _side_content(
+        config, model, scene_name, summary, total_s, device, method_info, run, references
+    )
     write_text_atomic(summary.side_file, json.dumps(side, indent=2, allow_nan=False) + "\n")
     return summary
 
@@ -161,10 +174,11 @@ def _localize_network(
     model: InferenceModel,
     done,
     load_image: ImageLoader,
+    references: Path | None = None,
 ) -> list[FrameResult]:
     results: list[FrameResult | None] = [None] * len(queries)
     solved = 0
-    refiner = photometric_refiner(config)
+    refiner = photometric_refiner(config, references)
     for batch in _batches(queries, model.image_height, config.batch_size):
         steps = localize_batch(
             model,
@@ -183,11 +197,26 @@ def _localize_network(
     return [r for r in results if r is not None]
 
 
-def photometric_refiner(config: LocalizeConfig) -> PhotometricRefiner | None:
-    """The refiner over ``config.references`` (or ``config.scene``), or None when off
-    or when that scene has no dense depth; an explicit ``references`` without dense
-    depth is an error."""
-    path = config.references if config.references is not None else config.scene
+def references_path(config: LocalizeConfig, run: RunScene = NO_SCENE) -> Path | None:
+    """The scene whose training frames refine the poses: ``--references``, else
+    ``--scene``, else (loose images) the scene the run was trained on; None when the
+    refinement is off. A run's scene that was moved or changed is an InputError."""
+    if not config.photometric or config.method != "network":
+        return None
+    if config.references is not None:
+        return Path(config.references)
+    if config.scene is not None:
+        return Path(config.scene)
+    return run_references(run)
+
+
+def photometric_refiner(
+    config: LocalizeConfig, references: Path | None = None
+) -> PhotometricRefiner | None:
+    """The refiner over ``references`` (default: ``references_path(config)``), or None
+    when off or when that scene has no dense depth; an explicit ``--references``
+    without dense depth is an error."""
+    path = references if references is not None else references_path(config)
     if not config.photometric or path is None:
         return None
     scene = load_scene(path)
@@ -247,19 +276,27 @@ def _training_settings(model: InferenceModel | None) -> dict[str, Any] | None:
     }
 
 
-def _intrinsics_meta(config: LocalizeConfig) -> Any:
+def _intrinsics_meta(config: LocalizeConfig, run: RunScene) -> Any:
     if config.scene is not None:
         return "scene"
     if config.camera is not None:
         return {"camera": str(Path(config.camera).resolve())}
-    return {"focal": config.focal} if config.focal is not None else {"K": config.intrinsics}
+    if config.focal is not None:
+        return {"focal": config.focal}
+    if config.intrinsics is not None:
+        return {"K": config.intrinsics}
+    if run.record is not None:
+        source = "cameras" if run.record.cameras else "training frames"
+        return {"run_scene": str(run.record.path), "from": source, "dataset": run.record.dataset}
+    return None
 
 
-def _photometric_meta(config: LocalizeConfig, summary: LocalizeSummary) -> dict[str, Any] | None:
+def _photometric_meta(
+    config: LocalizeConfig, summary: LocalizeSummary, path: Path | None
+) -> dict[str, Any] | None:
     tried = [f for f in summary.frames if f.refine]
     if config.method != "network" or not tried:
         return None
-    path = config.references if config.references is not None else config.scene
     return {
         "references": str(Path(path).resolve()) if path is not None else None,
         "refined": sum(f.refine == "refined" for f in tried),
@@ -275,6 +312,8 @@ def _side_content(
     total_s: float,
     device,
     method_info: dict[str, Any],
+    run: RunScene = NO_SCENE,
+    references: Path | None = None,
 ) -> dict[str, Any]:
     def finite(x: float) -> float | None:
         return float(x) if np.isfinite(x) else None
@@ -298,10 +337,11 @@ def _side_content(
         "scene_name": scene_name
         if scene_name is not None
         else (model.scene_name if model is not None else None),
-        "intrinsics": _intrinsics_meta(config),
+        "intrinsics": _intrinsics_meta(config, run),
+        "run_scene": str(run.record.path) if run.record is not None else None,
         "solver": config.solver,
         "solver_options": config.solver_options.to_dict(),
-        "photometric": _photometric_meta(config, summary),
+        "photometric": _photometric_meta(config, summary, references),
         "seed": config.seed,
         "device": str(device) if device is not None else "cpu",
         "batch_size": config.batch_size,

@@ -125,21 +125,24 @@ def undistort_rgb(camera: MapCamera, rgb_HW3: np.ndarray) -> np.ndarray:
     return np.asarray(out.to_array(), np.uint8).reshape(undistorted.height, undistorted.width, 3)
 
 
-def camera_for_size(cameras: list[MapCamera], width: int, height: int, path: Path) -> MapCamera:
-    """The map camera of an image of this size; an error when none or several fit."""
+def camera_for_size(
+    cameras: list[MapCamera], width: int, height: int, path: Path, source: str = "--camera"
+) -> MapCamera:
+    """The map camera of an image of this size; an error when none or several fit.
+    ``source``: where the cameras came from, for the message."""
     fits = [c for c in cameras if (c.width, c.height) == (width, height)]
     if len(fits) == 1:
         return fits[0]
     sizes = ", ".join(sorted({f"{c.width}x{c.height}" for c in cameras}))
     if not fits:
         raise InputError(
-            f"image is {width}x{height} but the map's camera is {sizes}: "
-            "--camera needs images from the camera (and size) the map was made with",
+            f"image is {width}x{height} but the map's camera is {sizes} ({source}): "
+            "images need the camera (and size) the map was made with, or --K / --focal",
             path,
         )
     raise InputError(
-        f"the map has {len(fits)} cameras of size {width}x{height} (per-image cameras): "
-        "--camera cannot tell which one took this image; pass --K instead",
+        f"the map has {len(fits)} cameras of size {width}x{height} (per-image cameras, "
+        f"{source}): which one took this image is not known; pass --K instead",
         path,
     )
 

@@ -193,8 +193,9 @@ def train(
         config = run.config  # with what was derived from the scene (height_from_scene)
         run.on_checkpoint = on_checkpoint
         distributed = ranks.describe(config.sampler.batch_size) if ranks.active else None
+        scene = run.scene_record.to_dict() if run.scene_record is not None else None
         if ranks.is_main:
-            run.folder.write_config(config, run.meta, distributed=distributed)
+            run.folder.write_config(config, run.meta, distributed=distributed, scene=scene)
         try:
             result = _loop(run, progress)
         except RuntimeError as exc:
@@ -203,7 +204,7 @@ def train(
             raise
     if ranks.is_main:
         summary = result_summary(run, result)
-        run.folder.write_config(config, run.meta, summary, distributed)
+        run.folder.write_config(config, run.meta, summary, distributed, scene)
     return result
 
 

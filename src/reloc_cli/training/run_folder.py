@@ -5,7 +5,7 @@
     run/
       checkpoint.pt              the latest checkpoint (resume, localize)
       best.pt                    with --val-frames: the checkpoint of the best validation
-      config.json                {"layout": 1, "config": ..., "meta": ..., "result": ...}
+      config.json                {"layout": 1, "config": ..., "meta": ..., "scene": ..., "result": ...}
       metrics.jsonl              one JSON object a line (training.metrics_log)
       curves.png                 the training curves (the CLI redraws it at each checkpoint)
       snapshots/iter-NNNNNNN.pt  with --keep-checkpoints: a copy of every checkpoint
@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -85,12 +85,14 @@ class Snapshot:
 class StoredRun:
     """What ``config.json`` holds: the TrainConfig and RunMetadata as dicts and, once
     training has returned, ``result`` (steps reached, seconds, loss terms, best
-    validation). ``layout``: the folder's layout version."""
+    validation). ``layout``: the folder's layout version. ``scene``: the record of the
+    scene file trained on (``training.scene_record``; {} in runs older than it)."""
 
     layout: int
     config: dict[str, Any]
     meta: dict[str, Any]
     result: dict[str, Any]
+    scene: dict[str, Any] = field(default_factory=dict)
 
 
 def checkpoint_path(run_or_file: Path) -> Path:
@@ -191,12 +193,13 @@ class RunFolder:
                 f"{LAYOUT_VERSION} and older)",
                 file,
             )
-        meta, result = data.get("meta"), data.get("result")
+        meta, result, scene = data.get("meta"), data.get("result"), data.get("scene")
         return StoredRun(
             layout,
             data["config"],
             meta if isinstance(meta, dict) else {},
             result if isinstance(result, dict) else {},
+            scene if isinstance(scene, dict) else {},
         )
 
     def config(self) -> TrainConfig:
@@ -211,17 +214,21 @@ class RunFolder:
         meta: RunMetadata,
         result: dict[str, Any] | None = None,
         distributed: dict[str, Any] | None = None,
+        scene: dict[str, Any] | None = None,
     ) -> Path:
         """``config.json``, atomically: the layout version, the config and metadata, and
         (after training) what the run reached: ``result`` holds the iterations done,
         training seconds and the loss terms that were active with their weights and
         steps (``losses.terms.LossPlan``). ``distributed`` (data-parallel runs only):
-        world_size, backend, batch_size_per_rank, global_batch_size."""
+        world_size, backend, batch_size_per_rank, global_batch_size. ``scene``: the
+        record of the scene file (``training.scene_record.SceneRecord.to_dict``)."""
         content: dict[str, Any] = {
             "layout": LAYOUT_VERSION,
             "config": config.to_dict(),
             "meta": meta.to_dict(),
         }
+        if scene is not None:
+            content["scene"] = scene
         if distributed is not None:
             content["distributed"] = distributed
         if result is not None:

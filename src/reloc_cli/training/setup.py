@@ -33,6 +33,7 @@ from reloc_cli.training.metrics_log import truncate_after
 from reloc_cli.training.run_folder import RunFolder, RunMetadata
 from reloc_cli.training.sampler import FrameSampler, StagedSampler
 from reloc_cli.training.scene_defaults import HeightChoice, resolve_scene_height
+from reloc_cli.training.scene_record import SceneRecord, record_scene
 from reloc_cli.training.validation import ValidationResult, Validator, validation_frames
 
 
@@ -62,6 +63,7 @@ class TrainingRun:
     on_checkpoint: Callable[[int], None] | None = None  # called after each checkpoint
     ranks: Ranks = field(default_factory=Ranks)  # one process unless torchrun started several
     model: torch.nn.Module | None = None  # what a step calls: DDP around net with several ranks
+    scene_record: SceneRecord | None = None  # config.json's "scene" (training.scene_record)
 
     @property
     def folder(self) -> RunFolder:
@@ -197,6 +199,8 @@ def setup_run(
     run.height_choice = height_choice
     run.validator = validator
     run.ranks = ranks
+    if ranks.is_main:
+        run.scene_record = record_scene(config.scene_path, scene)
     if config.run.resume:
         _restore(run)
     run.model = ranks.wrap(net, device)
