@@ -72,12 +72,42 @@ def test_choose_counts_each_rejection():
             image = np.roll(base, 12 * 8, axis=1)  # no motion since frame 8
         value, blank = S.sharpness(image)
         frames.append(S.Candidate(k, k / 10, value, blank, S.thumbnail(image)))
-    kept, counts = S.choose(frames, S.SelectionOptions(max_frames=None))
+    fixed_rate = S.SelectionOptions(every=1, max_frames=None)  # no motion-driven choice
+    kept, counts = S.choose(frames, fixed_rate)
     assert [frames[i].index for i in kept] == [0, 1, 2, 4, 5, 7, 8, 10, 11]
     assert (counts.blank, counts.blurred, counts.duplicates, counts.kept) == (1, 1, 1, 9)
-    kept, counts = S.choose(frames, S.SelectionOptions(max_frames=4))
+    kept, counts = S.choose(frames, S.SelectionOptions(every=1, max_frames=4))
     assert [frames[i].index for i in kept] == [0, 4, 7, 11]  # evenly over the 9 kept
     assert counts.thinned == 5
+
+
+def test_frames_are_chosen_by_motion_and_overlap():
+    """A pan over a wide texture, slow (2 px a frame) for 60 frames, then fast (16 px):
+    with the default (no --fps or --every) the kept frames are sparse where the camera
+    crawls and dense where it moves, and each overlaps the previous kept one by about
+    --keep-overlap (a fixed rate would keep the same number in both stretches)."""
+    wide = _texture(3, 240, 2400)
+    x, positions = 0, []
+    for k in range(100):
+        positions.append(x)
+        x += 2 if k < 60 else 16
+    frames = []
+    for k, x in enumerate(positions):
+        image = np.ascontiguousarray(wide[:, x : x + 320])
+        value, blank = S.sharpness(image)
+        frames.append(S.Candidate(k, k / 10, value, blank, S.thumbnail(image)))
+    options = S.SelectionOptions(max_frames=None, keep_overlap=0.7)
+    kept, counts = S.choose(frames, options)
+    shifts = np.diff([positions[i] for i in kept])
+    assert shifts.max() <= 0.3 * 320 + 16  # never past the overlap (by one step at most)
+    assert shifts[:-1].min() >= 0.3 * 320 * 0.5  # nor one that barely moved (but the last)
+    assert kept[-1] == len(frames) - 1  # the recording's last frame is kept
+    slow = sum(1 for i in kept if i < 60)
+    fast = sum(1 for i in kept if i >= 60)
+    assert fast > 2 * slow  # 40 fast frames move 640 px, 60 slow ones 120
+    assert counts.duplicates == len(frames) - len(kept) and counts.kept == len(kept)
+    fixed = S.choose(frames, S.SelectionOptions(every=1, max_frames=None, min_motion=0))[0]
+    assert len(fixed) == len(frames)
 
 
 def test_sampling_intervals():
@@ -85,6 +115,9 @@ def test_sampling_intervals():
     assert [S.interval_of(i, 0.0, every) for i in (0, 4, 5, 9, 10)] == [0, 0, 1, 1, 2]
     fps = S.SelectionOptions(fps=2.0)
     assert [S.interval_of(0, t, fps) for t in (0.0, 0.49, 0.5, 1.2)] == [0, 0, 1, 2]
+    default = S.SelectionOptions()  # candidates: the sharpest of each 1/10 s
+    assert [S.interval_of(0, t, default) for t in (0.0, 0.09, 0.1, 0.25)] == [0, 0, 1, 2]
+    assert [S.interval_of(i, 0.0, default, timed=False) for i in (0, 1, 2)] == [0, 1, 2]
 
 
 def test_test_split_comes_in_blocks_away_from_the_ends():
@@ -214,3 +247,67 @@ def test_map_camera_round_trip_and_query_undistortion():
     ]
     with pytest.raises(InputError, match="2 cameras of size 320x240"):
         camera_for_size(two, 320, 240, "q.png")
+
+
+def test_a_known_calibration_from_K_or_a_file(tmp_path):
+    from reloc_cli.mapping.camera import read_calibration
+    from reloc_cli.mapping.config import MapConfig
+
+    three = tmp_path / "K.txt"
+    three.write_text("495.5 0 269.5\n0 495.4 169.2\n0 0 1\n")
+    assert read_calibration(three) == (495.5, 495.4, 269.5, 169.2)
+    one = tmp_path / "k1.txt"
+    one.write_text("# fx fy cx cy\n495.5, 495.4, 269.5, 169.2\n")
+    assert read_calibration(one) == (495.5, 495.4, 269.5, 169.2)
+    bad = tmp_path / "bad.txt"
+    bad.write_text("495.5 1 269.5\n0 495.4 169.2\n0 0 1\n")
+    with pytest.raises(InputError, match="fx 0 cx"):
+        read_calibration(bad)
+    bad.write_text("1 2 3\n")
+    with pytest.raises(InputError, match="3x3 K"):
+        read_calibration(bad)
+    config = MapConfig(input=tmp_path, out=tmp_path / "o", intrinsics="495.5,495.4,269.5,169.2")
+    assert config.known_calibration and not config.sfm.refine_focal
+    assert MapConfig(input=tmp_path, out=tmp_path / "o", calibration=three).known_calibration
+    with pytest.raises(ConfigError, match="one of --focal, --K and --calibration"):
+        MapConfig(input=tmp_path, out=tmp_path / "o", focal=500.0, intrinsics=(1, 1, 1, 1))
+    with pytest.raises(InputError, match="calibration file not found"):
+        MapConfig(input=tmp_path, out=tmp_path / "o", calibration=tmp_path / "none.txt")
+
+
+def test_the_checks_measure_pairs_groups_and_scale_jumps():
+    from reloc_cli.mapping import checks as C
+
+    rng = np.random.default_rng(0)
+    X = rng.uniform([-1, -1, 3], [1, 1, 5], (50, 3))
+    b_from_a = np.eye(4)
+    b_from_a[:3, :3] = cv2.Rodrigues(np.array([0.0, 0.1, 0.0]))[0]
+    b_from_a[:3, 3] = [0.3, 0.0, 0.05]
+    Xb = X @ b_from_a[:3, :3].T + b_from_a[:3, 3]
+    rays_a, rays_b = X[:, :2] / X[:, 2:], Xb[:, :2] / Xb[:, 2:]
+    assert C.sampson_px(rays_a, rays_b, b_from_a, 500.0).max() < 1e-6
+    wrong = b_from_a.copy()
+    wrong[:3, 3] = [0.0, 0.3, 0.05]  # the right length, the wrong direction
+    assert np.median(C.sampson_px(rays_a, rays_b, wrong, 500.0)) > 5.0
+    assert C._groups([1, 2, 3, 4, 5], [(1, 2), (2, 3), (4, 5)]) == [3, 2]
+    line = [np.array([0.1 * i, 0.0, 0.0]) for i in range(20)]
+    assert max(C.quarter_steps(line)) == pytest.approx(0.1)
+    jump = line[:15] + [line[14] + [0.01 * k, 0, 0] for k in range(1, 6)]
+    steps = C.quarter_steps(jump)
+    assert max(steps) > C.STEP_RATIO * min(steps)  # the last quarter moves 10x less
+
+
+def test_retrieval_finds_the_images_that_share_words():
+    from reloc_cli.mapping.retrieval import most_similar
+
+    rng = np.random.default_rng(0)
+    places = [rng.integers(0, 255, (300, 128)).astype(np.uint8) for _ in range(4)]
+    images = []  # two images of each place, each with half its descriptors and noise
+    for place in places:
+        for _ in range(2):
+            keep = place[rng.permutation(300)[:150]].astype(int)
+            images.append(np.clip(keep + rng.integers(-3, 4, keep.shape), 0, 255).astype(np.uint8))
+    best = most_similar(images, 1)
+    assert [row[0] for row in best] == [1, 0, 3, 2, 5, 4, 7, 6]
+    queries = most_similar(images, 2, query_descriptors=[images[4]])
+    assert set(queries[0]) == {4, 5}

@@ -138,12 +138,15 @@ def test_resumed_run_reused_the_finished_stages(mapped):
 
     db = pycolmap.Database.open(mapped[2] / "map-work" / "database.db")
     try:
-        assert db.num_images() == FRAMES  # the killed run left no duplicates
+        # the killed run left no duplicates; the 6 test frames are not in the map's database
+        assert db.num_images() == FRAMES - 6
     finally:
         db.close()
     # A rerun with nothing changed does nothing but write.
     again = map_scene(_config(mapped[3], mapped[2]))
-    assert again.meta["reused"] == ["frames", "features", "matching", "mapping", "undistort"]
+    assert again.meta["reused"] == [
+        "frames", "features", "matching", "mapping", "register", "undistort"
+    ]  # fmt: skip
     assert again.meta["counts"] == summary.meta["counts"]
 
 

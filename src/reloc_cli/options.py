@@ -19,6 +19,7 @@ torch nor typer, so ``reloc --help`` starts at once.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -193,6 +194,19 @@ def number_list(text: Any, what: str) -> tuple[float, ...]:
     if not values:
         raise ConfigError(f"{what} must be numbers separated by commas, got {text!r}")
     return values
+
+
+def parse_intrinsics(text: Any, _: Any = None) -> tuple[float, float, float, float]:
+    """``fx,fy,cx,cy`` (``--K``) -> four floats; a ConfigError naming the expected form."""
+    if isinstance(text, list | tuple):
+        text = ",".join(str(v) for v in text)
+    try:
+        values = tuple(float(p.strip()) for p in str(text).split(","))
+    except ValueError:
+        values = ()
+    if len(values) != 4 or not all(map(math.isfinite, values)) or min(values[:2]) <= 0:
+        raise ConfigError(f"--K must be fx,fy,cx,cy with positive focal lengths, got {text!r}")
+    return values  # type: ignore[return-value]
 
 
 def size_pair(text: Any, what: str) -> tuple[int, int]:

@@ -21,20 +21,26 @@ HELP = "\n\n".join(
         "with no poses, into a dataset that `reloc prepare` reads: undistorted PINHOLE "
         "images, the COLMAP model (sparse/0), a test split in time blocks "
         "(test_images.txt) and map.json (counts, cameras, units, timings).",
-        "Video frames are sampled (--fps, default 3, or --every N; the sharpest frame of "
-        "each interval), blank, blurred (variance of the Laplacian under --blur-ratio x the "
-        "clip's rolling median) and near-duplicate (median image motion under --min-motion "
-        "x the diagonal) frames are dropped, then thinned to --max-frames. pycolmap does "
-        "the rest: SIFT, sequential matching (a video; loop detection with --vocab-tree) "
-        "or exhaustive matching (up to 60 photos), global or incremental mapping (the "
-        "largest model is kept), undistortion. Fewer than half the frames registered is "
-        "an error.",
+        "Video frames are chosen by measured motion and overlap (the sharpest of each "
+        "1/10 s; a frame is kept when the share of the last kept frame's corners still "
+        "tracked into view would fall under --keep-overlap), or at a fixed rate (--fps, "
+        "--every N); blank and blurred (variance of the Laplacian under --blur-ratio x the "
+        "clip's rolling median) frames are dropped, then thinned to --max-frames. The test "
+        "split (time blocks) is chosen first and kept out of the map: pycolmap maps the "
+        "training frames (SIFT, exhaustive matching up to 60 images, else sequential plus "
+        "retrieval by visual words; incremental and, if needed, global mapping; a final "
+        "bundle adjustment of the intrinsics), then the test frames are registered into "
+        "the finished map, which they do not change; then undistortion. The map checks "
+        "itself (pairs against the model, groups that do not connect, scale jumps along "
+        "the sequence, reprojection error): a failed check, or fewer than half the "
+        "training frames registered, is an error.",
         "Without --scale, --known-distance or --align-to the map is in arbitrary units "
         "and `reloc report` gives errors in map units. Every stage is kept in "
         "DATASET/map-work and a rerun resumes where it stopped.",
         "Example: reloc map walk.mp4 --out my-scene/ --known-distance frame-000012.png "
         "frame-000240.png 2.5",
         "Example: reloc map photos/ --out my-scene/ --camera-model OPENCV --mapper incremental",
+        "Example: reloc map photos/ --out my-scene/ --K 495.6,495.5,269.5,169.2",
     ]
 )
 
@@ -56,13 +62,27 @@ def render_summary(summary) -> Table:
         table.add_row("images / blank", f"{c['decoded']} / {c['blank']}")
     share = 100.0 * meta["registered_share"]
     table.add_row("frames kept / registered", f"{c['kept']} / {c['registered']} ({share:.0f}%)")
-    table.add_row("train / test (time blocks)", f"{c['train']} / {c['test']}")
+    failed = c.get("test_unregistered", 0)
+    test = f"{c['test']}" + (f" (+{failed} not registered)" if failed else "")
+    table.add_row("train / test (time blocks, registered after)", f"{c['train']} / {test}")
     table.add_row("matcher / pairs verified", f"{model['matcher']} / {c['verified_pairs']}")
     table.add_row("mapper / models found", f"{model['mapper']} / {model['models_found']}")
     table.add_row(
         "points / mean track length", f"{model['points3D']} / {model['mean_track_length']:.2f}"
     )
     table.add_row("mean reprojection error", f"{model['mean_reprojection_error_px']:.2f} px")
+    checks = model.get("checks") or {}
+    if checks:
+        verdict = "passed" if not checks["problems"] else f"{len(checks['problems'])} FAILED"
+        table.add_row(
+            "checks: pairs off the model / groups",
+            f"{checks['pairs_disagreeing']} of {checks['pairs_judged']} / "
+            f"{checks['view_graph_groups'][:3]}: {verdict}",
+        )
+    adjusted = model.get("final_adjustment") or {}
+    if adjusted:
+        refined = "refined" if adjusted.get("principal_point") else f"kept ({adjusted['reason']})"
+        table.add_row("principal point", refined)
     for cam in meta["cameras"]:
         params = ", ".join(f"{v:.4g}" for v in cam["params"])
         table.add_row(

@@ -3,31 +3,24 @@ before any input is read; ``localize.py`` runs it."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from reloc_cli.errors import ConfigError
-from reloc_cli.options import at_least, non_negative, one_of, option, positive, settle
+from reloc_cli.options import (
+    at_least,
+    non_negative,
+    one_of,
+    option,
+    parse_intrinsics,
+    positive,
+    settle,
+)
 from reloc_cli.solver.base import SOLVERS, SolverOptions
 
 METHODS = ("network", "sift")
 SIFT_THRESHOLD_PX = 8.0
 """--method sift's inlier threshold when --threshold is not given (native pixels)."""
-
-
-def parse_intrinsics(text: Any, _: Any = None) -> tuple[float, float, float, float]:
-    """``fx,fy,cx,cy`` -> four floats; a ConfigError naming the expected form otherwise."""
-    if isinstance(text, list | tuple):
-        text = ",".join(str(v) for v in text)
-    try:
-        values = tuple(float(p.strip()) for p in str(text).split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 4 or not all(map(math.isfinite, values)) or min(values[:2]) <= 0:
-        raise ConfigError(f"--K must be fx,fy,cx,cy with positive focal lengths, got {text!r}")
-    return values  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)

@@ -14,6 +14,7 @@ Pixel convention: ``params`` are COLMAP's (top-left pixel centre at (0.5, 0.5));
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +22,7 @@ from typing import Any
 import numpy as np
 import pycolmap
 
+from reloc_cli.data.files import data_lines, parse_floats, read_text
 from reloc_cli.data.map_dataset import MAP_FILE, read_map_file
 from reloc_cli.errors import InputError
 
@@ -154,3 +156,24 @@ def map_cameras(dataset: Path) -> list[MapCamera]:
         return [MapCamera.from_dict(d) for d in meta["cameras"]]
     except (KeyError, TypeError, ValueError) as exc:
         raise InputError(f"{MAP_FILE} has no valid cameras ({exc})", Path(dataset)) from None
+
+
+def read_calibration(path: Path) -> tuple[float, float, float, float]:
+    """fx, fy, cx, cy from a 3x3 K (three rows of three numbers) or one line fx fy cx cy."""
+    rows = [
+        (number, parse_floats(line.replace(",", " ").split(), path, number))
+        for number, line in data_lines(read_text(path, "calibration file"))
+    ]
+    values = [float(v) for _, r in rows for v in r]
+    if len(rows) == 3 and all(len(r) == 3 for _, r in rows):
+        K = values
+        if abs(K[1]) > 1e-9 or abs(K[3]) > 1e-9 or K[6:] != [0.0, 0.0, 1.0]:
+            raise InputError("a 3x3 calibration must be [[fx 0 cx] [0 fy cy] [0 0 1]]", path)
+        fx, cx, fy, cy = K[0], K[2], K[4], K[5]
+    elif len(rows) == 1 and len(values) == 4:
+        fx, fy, cx, cy = values
+    else:
+        raise InputError("expected a 3x3 K (three rows) or one line fx fy cx cy", path)
+    if not (fx > 0 and fy > 0 and all(map(math.isfinite, (fx, fy, cx, cy)))):
+        raise InputError("focal lengths must be positive numbers", path)
+    return (float(fx), float(fy), float(cx), float(cy))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,6 +22,7 @@ from reloc_cli.options import (
     non_negative,
     one_of,
     option,
+    parse_intrinsics,
     positive,
     require,
     settle,
@@ -36,15 +38,18 @@ CAMERA_MODELS = (
 )
 """COLMAP camera models `reloc map` estimates; all are undistorted to PINHOLE."""
 CAMERA_MODES = ("auto", "single", "per-image")
-MAPPERS = ("incremental", "global")
+MAPPERS = ("auto", "incremental", "global")
 MATCHERS = ("auto", "sequential", "exhaustive")
 MIN_IMAGES = 3
 """Fewest images (or kept video frames) a map is attempted from."""
 MIN_REGISTERED = 0.5
 DEFAULT_FRACTION = 0.125
 DEFAULT_BLOCKS = 4
-DEFAULT_VIDEO_FPS = 3.0
-"""A video's sampling rate when neither --fps nor --every is given."""
+CANDIDATE_FPS = 10.0
+"""Without --fps or --every, a video's candidates: the sharpest frame of each 1/10 s;
+the frames kept among them are chosen by measured motion and overlap (``select``)."""
+SMALL_IMAGE_PIXELS = 640 * 480
+"""Frames under this many pixels get SIFT's first octave -1 by default (as `prepare`)."""
 
 _FINITE_POSITIVE = Check(lambda v: math.isfinite(v) and v > 0, "a positive number")
 
@@ -54,11 +59,18 @@ class SelectionOptions:
     """Which frames of a video are reconstructed (``mapping.select`` says how)."""
 
     every: int | None = option(
-        None, "Video: one frame of every N (instead of --fps).", check=at_least(1)
-    )
+        None, "Video: one frame of every N, a fixed rate (instead of the motion-driven "
+        "choice).", check=at_least(1),
+    )  # fmt: skip
     fps: float | None = option(
-        None, "Video: frames sampled per second.", check=positive,
-        none=f"{DEFAULT_VIDEO_FPS:g}",
+        None, "Video: frames sampled per second, a fixed rate (instead of the motion-driven "
+        "choice).", check=positive,
+        none="chosen by motion and overlap",
+    )  # fmt: skip
+    keep_overlap: float = option(
+        0.8, "Video, no --fps / --every: keep a frame when the share of the last kept "
+        "frame's corners still tracked into view would fall under this.",
+        check=Check(lambda v: 0 < v < 1, "in (0, 1)"),
     )  # fmt: skip
     max_frames: int | None = option(
         300, "Video: keep at most this many frames.", check=at_least(MIN_IMAGES)
@@ -81,24 +93,33 @@ class SelectionOptions:
 class SfmOptions:
     """Options of the COLMAP stages (recorded in map.json)."""
 
-    num_threads: int = option(1, "CPU threads for COLMAP.", flag="--threads", check=at_least(1))
+    num_threads: int = option(
+        os.cpu_count() or 1, "CPU threads for COLMAP.", flag="--threads", check=at_least(1),
+        show=lambda v: "all cores",
+    )  # fmt: skip
     max_num_features: int = option(
-        2048, "SIFT keypoints per image at most.", flag="--features", check=at_least(1)
+        4096, "SIFT keypoints per image at most.", flag="--features", check=at_least(1)
     )
-    first_octave: int = option(
-        0, "SIFT first octave: -1 also detects on the 2x upsampled image (more keypoints on "
+    first_octave: int | None = option(
+        None, "SIFT first octave: -1 also detects on the 2x upsampled image (more keypoints on "
         "small, low-texture frames, about 3x the time), 0 does not.", check=one_of((-1, 0)),
+        none="-1 for frames under 640x480 pixels, else 0",
     )  # fmt: skip
     matcher: str = option(
-        "auto", "auto (video: sequential; photos: exhaustive up to 60, else sequential), "
-        "sequential or exhaustive.", check=one_of(MATCHERS),
+        "auto", "auto (exhaustive up to 60 images, else sequential in time or name order "
+        "plus --retrieval), sequential or exhaustive.", check=one_of(MATCHERS),
+    )  # fmt: skip
+    retrieval: int = option(
+        20, "Sequential matching also matches each image with this many most similar ones "
+        "(a bag of visual words from the scene's own SIFT: loops without a vocabulary tree; "
+        "0: off).", check=non_negative,
     )  # fmt: skip
     overlap: int = option(
         8, "Sequential matching: each frame is matched with the next this many (plus i + 2^k).",
         check=at_least(1),
     )  # fmt: skip
     exhaustive_max_images: int = option(
-        60, "Auto matching is exhaustive up to this many photos, sequential in name order "
+        60, "Auto matching is exhaustive up to this many images, sequential (+ retrieval) "
         "beyond.", check=at_least(2), cli=False,
     )  # fmt: skip
     vocab_tree: Path | None = option(
@@ -106,10 +127,17 @@ class SfmOptions:
         "sequential matching.",
     )  # fmt: skip
     mapper: str = option(
-        "global", "Mapping: global (GLOMAP) or incremental.", check=one_of(MAPPERS)
-    )
+        "auto", "Mapping: incremental, global (GLOMAP), or auto: incremental, and global too "
+        "when that registers under 90% of the frames or fails a check (the better kept).",
+        check=one_of(MAPPERS),
+    )  # fmt: skip
+    refine_intrinsics: bool = option(
+        True, "Refine the focal length, principal point and distortion in a final bundle "
+        "adjustment, where the views constrain them (off with --K / --calibration).",
+        flag="--refine-intrinsics/--fixed-principal-point",
+    )  # fmt: skip
     refine_focal: bool = option(True, derived=True)
-    """Refine the focal length in bundle adjustment (off when --focal gives it)."""
+    """Refine the focal length in bundle adjustment (off when --focal or --K gives it)."""
     seed: int = option(0, "Seed of COLMAP's random generator.", check=non_negative)
 
     def __post_init__(self) -> None:
@@ -139,6 +167,14 @@ class MapConfig:
     focal: float | None = option(
         None, "Known focal length (px, after --resize); kept fixed.", check=_FINITE_POSITIVE
     )
+    intrinsics: tuple[float, float, float, float] | None = option(
+        None, "Known calibration fx,fy,cx,cy (pixels, after --resize; a pinhole camera, "
+        "kept fixed).", flag="--K", coerce=parse_intrinsics, metavar="FX,FY,CX,CY",
+    )  # fmt: skip
+    calibration: Path | None = option(
+        None, "Known calibration file: a 3x3 K (three rows) or one line fx fy cx cy "
+        "(pixels); as --K.",
+    )  # fmt: skip
     resize: int | None = option(
         None, "Scale inputs to this many pixels on the longer side.", check=at_least(16)
     )
@@ -154,8 +190,9 @@ class MapConfig:
         False, "Turn the world so the cameras' mean up is +z.", flag="--gravity-up"
     )
     test_fraction: float = option(
-        DEFAULT_FRACTION, "Share of registered frames for testing.", check=fraction()
-    )
+        DEFAULT_FRACTION, "Share of the kept frames held out for testing (registered into "
+        "the finished training map; 0: none).", check=fraction(closed_low=True),
+    )  # fmt: skip
     test_blocks: int = option(
         DEFAULT_BLOCKS, "Test frames come in this many time blocks.", check=at_least(1)
     )
@@ -163,10 +200,18 @@ class MapConfig:
         MIN_REGISTERED, "Fewer registered frames than this share is an error.",
         check=Check(lambda v: 0 < v <= 1, "in (0, 1]"), cli=False,
     )  # fmt: skip
+    check: bool = option(
+        True, "A map that fails its checks (docs/map.md) is an error; --no-check writes it "
+        "with a warning.", flag="--check/--no-check",
+    )  # fmt: skip
     overwrite: bool = option(False, "Rebuild outputs that already exist.", flag="--overwrite")
 
     def __post_init__(self) -> None:
         settle(self)
+        require(
+            sum(v is not None for v in (self.focal, self.intrinsics, self.calibration)) <= 1,
+            "pass one of --focal, --K and --calibration",
+        )
         given = [
             n
             for n, v in (
@@ -186,7 +231,13 @@ class MapConfig:
         )
         if self.sfm.vocab_tree is not None and not Path(self.sfm.vocab_tree).is_file():
             raise InputError("vocabulary tree file not found", self.sfm.vocab_tree)
-        if self.sfm.refine_focal != (self.focal is None):  # a known focal is kept fixed
-            object.__setattr__(
-                self, "sfm", dataclasses.replace(self.sfm, refine_focal=self.focal is None)
-            )
+        if self.calibration is not None and not Path(self.calibration).is_file():
+            raise InputError("calibration file not found", self.calibration)
+        refine = self.focal is None and not self.known_calibration
+        if self.sfm.refine_focal != refine:  # a known focal is kept fixed
+            object.__setattr__(self, "sfm", dataclasses.replace(self.sfm, refine_focal=refine))
+
+    @property
+    def known_calibration(self) -> bool:
+        """--K or --calibration: a pinhole camera, kept fixed."""
+        return self.intrinsics is not None or self.calibration is not None

@@ -20,7 +20,7 @@ import numpy as np
 from reloc_cli.atomic import atomic_path, write_text_atomic
 from reloc_cli.errors import InputError
 from reloc_cli.mapping import select as S
-from reloc_cli.mapping.config import DEFAULT_VIDEO_FPS, MIN_IMAGES
+from reloc_cli.mapping.config import MIN_IMAGES
 from reloc_cli.mapping.run_state import STAGES_FILE, KeptFrame, MapRun
 from reloc_cli.mapping.source import (
     probe_video,
@@ -57,8 +57,6 @@ def _resize(bgr: np.ndarray, long_side: int | None) -> np.ndarray:
 def _video_frames(run: MapRun) -> tuple[list[KeptFrame], dict[str, int], dict[str, Any]]:
     config, sel = run.config, run.config.selection
     info = probe_video(config.input)
-    if sel.every is None and sel.fps is None:
-        sel = S.SelectionOptions(**{**asdict(sel), "fps": DEFAULT_VIDEO_FPS})
     if sel.fps is not None and info.fps <= 0:
         raise InputError("video has no frame rate: pass --every N instead of --fps", config.input)
     total = info.frame_count
@@ -67,7 +65,7 @@ def _video_frames(run: MapRun) -> tuple[list[KeptFrame], dict[str, int], dict[st
     for index, ts, bgr in video_frames(config.input, info.fps):
         decoded += 1
         value, blank = S.sharpness(bgr)
-        key = S.interval_of(index, ts, sel)
+        key = S.interval_of(index, ts, sel, timed=info.fps > 0)
         held = best.get(key)
         if held is None or (value > held.sharpness and not blank) or (held.blank and not blank):
             best[key] = S.Candidate(index, ts, value, blank, S.thumbnail(bgr))
@@ -116,6 +114,9 @@ def _video_frames(run: MapRun) -> tuple[list[KeptFrame], dict[str, int], dict[st
         "width": info.width,
         "height": info.height,
         "sampling": asdict(sel),
+        "selection": "fixed rate"
+        if sel.fps is not None or sel.every is not None
+        else "motion and overlap",
     }
     return frames, counts.as_dict(), source
 

@@ -8,20 +8,26 @@ Stages, each recorded in ``map-work/stages.json`` with the fingerprint of its
 inputs (``reloc_cli.stage_cache``), so a rerun skips what is done and unchanged
 and an interrupted stage continues:
 
-1. frames      video: scan every frame (sharpness), choose (``select``), write the
-               kept ones; folder: check, copy (or resize) the images.
-               Files are written atomically; existing ones are kept on resume.
-2. features    import the images with their camera priors, SIFT (COLMAP skips
-               images that have keypoints).
-3. matching    pairs (sequential, + loop detection with a vocabulary tree, or
-               exhaustive), matched and verified in chunks (COLMAP skips
+1. frames      video: scan every frame (sharpness), choose (``select``: by measured
+               motion and overlap, or a fixed rate), write the kept ones; folder:
+               check, copy (or resize) the images. Files are written atomically;
+               existing ones are kept on resume. Then the test split, in time blocks
+               of the kept frames (``split``), before any mapping.
+2. features    import the training frames with their camera priors, SIFT (COLMAP
+               skips images that have keypoints).
+3. matching    pairs (exhaustive, or sequential + retrieval, + loop detection with a
+               vocabulary tree), matched and verified in chunks (COLMAP skips
                matched pairs).
-4. mapping     incremental or global mapping; the largest model is kept.
-5. undistort   pycolmap's undistorter: PINHOLE images and model.
-6. write       scale and frame, the dataset files, map.json last.
+4. mapping     incremental or global mapping; the largest model is kept; its final
+               bundle adjustment (``refine``); then the model's checks (``checks``).
+5. register    the test frames, registered into the finished map without changing
+               it (``register``): leak-free by construction.
+6. undistort   pycolmap's undistorter: PINHOLE images and model.
+7. write       scale and frame, the dataset files, map.json last.
 
-A model that registers fewer than ``min_registered`` of the frames is an
-error (MapError) that says what to try; the work folder stays for a rerun.
+A model that registers fewer than ``min_registered`` of the training frames, or
+fails a check, is an error (MapError) that says what to try (``--no-check``:
+a warning); the work folder stays for a rerun.
 """
 
 from __future__ import annotations
@@ -38,16 +44,21 @@ from reloc_cli.data import map_dataset as D
 from reloc_cli.data.colmap_model import SPLIT_FILE
 from reloc_cli.errors import ConfigError, InputError
 from reloc_cli.mapping import sfm
+from reloc_cli.mapping.checks import ModelChecks
 from reloc_cli.mapping.config import CAMERA_MODELS, MapConfig
 from reloc_cli.mapping.frames_stage import frames_stage
-from reloc_cli.mapping.run_state import STAGES, STAGES_FILE, MapError, MapRun
+from reloc_cli.mapping.register import MODEL_DIR, register_stage
+from reloc_cli.mapping.run_state import STAGES, STAGES_FILE, KeptFrame, MapError, MapRun
 from reloc_cli.mapping.sfm_stages import (
+    camera_priors,
     check_registered,
     features_stage,
     mapping_stage,
     matching_stage,
+    octave_of,
     undistort_stage,
 )
+from reloc_cli.mapping.split import block_test_positions
 from reloc_cli.mapping.write_stage import write_dataset
 from reloc_cli.progress import SILENT, ProgressSink
 from reloc_cli.stage_cache import StageCache
@@ -100,6 +111,29 @@ def _clear(out: Path) -> None:
         (out / name).unlink(missing_ok=True)
 
 
+def test_names(frames: list[KeptFrame], fraction: float, blocks: int) -> set[str]:
+    """The test frames: time blocks of the kept frames (none with fraction 0)."""
+    if fraction <= 0:
+        return set()
+    return {frames[i].name for i in block_test_positions(len(frames), fraction, blocks)}
+
+
+def _judge(run: MapRun, checks: ModelChecks) -> None:
+    """A map that fails a check is an error (with --no-check, a warning); either way it
+    is recorded in map.json under ``model.checks``."""
+    if checks.ok:
+        return
+    if run.config.check:
+        raise MapError(
+            "the map fails its checks: "
+            + "; ".join(checks.problems)
+            + f". Stages done so far are kept in {run.work} and reused; --no-check writes "
+            "the map anyway",
+            run.config.input,
+        )
+    run.messages.extend(f"WARNING, the map fails a check: {p}" for p in checks.problems)
+
+
 def map_scene(config: MapConfig, progress: ProgressSink = SILENT) -> MapSummary:
     """Run (or resume) every stage and write the dataset; see the module docstring."""
     _check_out(config)
@@ -118,19 +152,32 @@ def map_scene(config: MapConfig, progress: ProgressSink = SILENT) -> MapSummary:
     try:
         with run.timed("frames"):
             frames, counts, source, h = frames_stage(run)
+        test = test_names(frames, config.test_fraction, config.test_blocks)
+        train = [f for f in frames if f.name not in test]
         with run.timed("features"):
-            h = features_stage(run, frames, is_video, h)
+            h = features_stage(run, train, is_video, h)
         with run.timed("matching"):
-            matcher = sfm.resolve_matcher(config.sfm, is_video, len(frames))
-            h, match_counts = matching_stage(run, h, matcher, len(frames))
+            matcher = sfm.resolve_matcher(config.sfm, is_video, len(train))
+            h, match_counts = matching_stage(run, h, matcher, len(train))
         with run.timed("mapping"):
-            raw, models, h = mapping_stage(run, h, len(frames))
-        check_registered(run, int(raw.num_reg_images()), len(frames), models["model_sizes"])
+            raw, models, checks, h = mapping_stage(run, h, len(train), [f.name for f in train])
+        check_registered(run, int(raw.num_reg_images()), len(train), models["model_sizes"])
+        _judge(run, checks)
+        with run.timed("register"):
+            order = [f.name for f in frames]
+            priors = camera_priors(run, frames, is_video)
+            tests = [f.name for f in frames if f.name in test]
+            train_names = [f.name for f in train]
+            octave = octave_of(run, frames)
+            model, registration, h = register_stage(
+                run, h, raw, train_names, tests, order, priors, octave
+            )
         with run.timed("undistort"):
-            undistorted, h = undistort_stage(run, h)
+            undistorted, h = undistort_stage(run, h, run.work / MODEL_DIR)
         run.report("write", 0, 1)
+        models = {**models, "checks": checks.to_dict(), "registration": registration}
         meta = write_dataset(
-            run, frames, counts, source, match_counts, matcher, raw, undistorted, models, t_start
+            run, frames, counts, source, match_counts, matcher, model, undistorted, models, t_start
         )
         run.report("write", 1, 1)
     finally:

@@ -17,8 +17,8 @@ from reloc_cli.stage_cache import StageCache
 if TYPE_CHECKING:
     from reloc_cli.mapping.config import MapConfig
 
-STAGES = ("frames", "features", "matching", "mapping", "undistort", "write")
-STAGE_LABELS = {"scan": "scan video"}
+STAGES = ("frames", "features", "matching", "mapping", "register", "undistort", "write")
+STAGE_LABELS = {"scan": "scan video", "register": "register test"}
 """Progress labels of the tasks whose name alone would not say what they do."""
 STAGES_FILE = "stages.json"
 
@@ -65,6 +65,11 @@ class MapRun:
         """``done`` of ``total`` units of ``stage`` (total 0: not known yet)."""
         label = {"label": STAGE_LABELS[stage]} if stage in STAGE_LABELS else {}
         self.progress.update(stage, done=done, total=total or None, **label)
+
+    @property
+    def camera_model(self) -> str:
+        """The COLMAP camera model: PINHOLE for a known calibration, else --camera-model."""
+        return "PINHOLE" if self.config.known_calibration else self.config.camera_model
 
     def stage_cache(self) -> StageCache:
         """The run's stage cache (``map_scene`` opens it before the first stage)."""

@@ -21,8 +21,9 @@ from pathlib import Path
 import pycolmap
 
 from reloc_cli.errors import InputError
+from reloc_cli.mapping import retrieval
 from reloc_cli.mapping.camera import undistort_options
-from reloc_cli.mapping.config import MAPPERS, SfmOptions
+from reloc_cli.mapping.config import MAPPERS, SMALL_IMAGE_PIXELS, SfmOptions
 from reloc_cli.scene import colmap_steps
 
 ProgressFn = Callable[[str, int, int], None]
@@ -34,13 +35,29 @@ DEFAULT_FOCAL_FACTOR = 1.2
 
 @dataclass(frozen=True)
 class CameraPrior:
-    """One camera to create: its images (names in the database), size and focal prior."""
+    """One camera to create: its images (names in the database), size and focal prior;
+    ``params``: a known PINHOLE calibration (fx, fy, cx, cy in COLMAP's pixels), or None."""
 
     names: tuple[str, ...]
     width: int
     height: int
     focal: float
     focal_known: bool
+    params: tuple[float, float, float, float] | None = None
+
+    def camera(self, camera_id: int, camera_model: str):
+        """The pycolmap camera this prior gives."""
+        if self.params is not None:
+            camera = pycolmap.Camera.create_from_model_name(
+                camera_id, "PINHOLE", self.focal, self.width, self.height
+            )
+            camera.params = list(self.params)
+        else:
+            camera = pycolmap.Camera.create_from_model_name(
+                camera_id, camera_model, self.focal, self.width, self.height
+            )
+        camera.has_prior_focal_length = self.focal_known
+        return camera
 
 
 def image_records(db_path: Path) -> dict[str, tuple[int, int, int]]:
@@ -93,10 +110,7 @@ def import_images(
         for prior in priors:
             for camera_id in sorted({records[n][1] for n in prior.names}):
                 camera = cameras[camera_id]
-                fresh = pycolmap.Camera.create_from_model_name(
-                    camera_id, camera_model, prior.focal, prior.width, prior.height
-                )
-                fresh.has_prior_focal_length = prior.focal_known
+                fresh = prior.camera(camera_id, camera_model)
                 if list(camera.params) != list(fresh.params) or camera.has_prior_focal_length != (
                     prior.focal_known
                 ):
@@ -105,16 +119,24 @@ def import_images(
         db.close()
 
 
+def first_octave(options: SfmOptions, width: int, height: int) -> int:
+    """--first-octave, or by default -1 for frames under SMALL_IMAGE_PIXELS (as prepare)."""
+    if options.first_octave is not None:
+        return int(options.first_octave)
+    return -1 if width * height < SMALL_IMAGE_PIXELS else 0
+
+
 def extract(
     db_path: Path,
     image_dir: Path,
     names: Sequence[str],
     options: SfmOptions,
+    octave: int,
     progress: ProgressFn | None = None,
 ) -> None:
     """SIFT on the CPU for the imported images, in chunks (a live bar; resumable)."""
     extraction = colmap_steps.sift_options(options.num_threads, options.max_num_features)
-    extraction.sift.first_octave = options.first_octave
+    extraction.sift.first_octave = octave
     records = image_records(db_path)
     todo = [n for n in names if records[n][2] == 0]
     done = len(names) - len(todo)
@@ -138,13 +160,15 @@ def extract(
 def resolve_matcher(options: SfmOptions, is_video: bool, num_images: int) -> str:
     if options.matcher != "auto":
         return options.matcher
-    if not is_video and num_images <= options.exhaustive_max_images:
+    if num_images <= options.exhaustive_max_images:
         return "exhaustive"
     return "sequential"
 
 
 def image_pairs(db_path: Path, matcher: str, options: SfmOptions) -> list[tuple[int, int]]:
-    """The pairs to match, sorted, (id1 < id2): COLMAP's pair generators over the database."""
+    """The pairs to match, sorted, (id1 < id2): COLMAP's pair generators over the database
+    (its images in time or name order), and with sequential matching each image's
+    ``options.retrieval`` most similar ones (``mapping.retrieval``)."""
     db = pycolmap.Database.open(db_path)
     try:
         if matcher == "exhaustive":
@@ -161,9 +185,16 @@ def image_pairs(db_path: Path, matcher: str, options: SfmOptions) -> list[tuple[
         pairs = {
             (min(int(a), int(b)), max(int(a), int(b))) for a, b in generator.all_pairs() if a != b
         }
-        return sorted(pairs)
+        ids = sorted(int(im.image_id) for im in db.read_all_images())
     finally:
         db.close()
+    if matcher == "sequential" and options.retrieval > 0:
+        similar = retrieval.most_similar(
+            retrieval.database_descriptors(db_path, ids), options.retrieval, seed=options.seed
+        )
+        for i, row in enumerate(similar):
+            pairs.update((min(ids[i], ids[j]), max(ids[i], ids[j])) for j in row)
+    return sorted(pairs)
 
 
 def match(
@@ -202,6 +233,13 @@ def _incremental_options(options: SfmOptions) -> pycolmap.IncrementalPipelineOpt
     pipeline.mapper.random_seed = options.seed
     pipeline.ba_refine_focal_length = options.refine_focal
     pipeline.mapper.abs_pose_refine_focal_length = options.refine_focal
+    # Bridges over the gaps the test blocks leave in a sequence (and weak stretches of a
+    # walk): COLMAP's defaults are 100 initial inliers, 30 per new image, an initial
+    # triangulation angle of 16 degrees and models of at least 10 images.
+    pipeline.mapper.init_min_num_inliers = 50
+    pipeline.mapper.abs_pose_min_num_inliers = 15
+    pipeline.mapper.init_min_tri_angle = 4.0
+    pipeline.min_model_size = 5
     return pipeline
 
 
@@ -222,18 +260,24 @@ def reconstruct(
     options: SfmOptions,
     num_images: int,
     progress: ProgressFn | None = None,
+    mapper: str | None = None,
 ) -> list[pycolmap.Reconstruction]:
-    """Every model the mapper found, largest (most registered images) first.
+    """Every model ``mapper`` (default ``options.mapper``; not "auto") found, largest
+    (most registered images) first.
 
+    incremental: COLMAP's, with registration thresholds relaxed to bridge gaps
+    (``_incremental_options``).
     global: GLOMAP; without a known focal the focal lengths are first estimated
     from the fundamental matrices (``calibrate_view_graph``), which its rotation
     averaging needs (without it, a focal prior 46% off gave a mirrored map on a
     synthetic loop; with it, 0.7 cm / 0.4° there).
     """
+    mapper = mapper or options.mapper
+    level = pycolmap.logging.minloglevel  # the incremental pipeline resets it
     out_dir.mkdir(parents=True, exist_ok=True)
     if progress:
         progress("mapping", 0, num_images)
-    if options.mapper == "incremental":
+    if mapper == "incremental":
         registered = [0]
 
         def next_image() -> None:
@@ -248,7 +292,7 @@ def reconstruct(
             options=_incremental_options(options),
             next_image_callback=next_image,
         )
-    elif options.mapper == "global":
+    elif mapper == "global":
         # On a copy: view-graph calibration rewrites cameras and two-view geometries,
         # which must not leak into a later incremental run on the same database.
         work_db = out_dir / "database-global.db"
@@ -261,7 +305,8 @@ def reconstruct(
             work_db, image_dir, out_dir, options=_global_options(options)
         )
     else:
-        raise ValueError(f"unknown mapper {options.mapper!r}; valid: {', '.join(MAPPERS)}")
+        raise ValueError(f"unknown mapper {mapper!r}; valid: {', '.join(MAPPERS)}")
+    pycolmap.logging.minloglevel = level
     if progress:
         progress("mapping", num_images, num_images)
     return sorted(models.values(), key=lambda r: -r.num_reg_images())

@@ -21,7 +21,6 @@ from reloc_cli.mapping import frame as F
 from reloc_cli.mapping.camera import MapCamera, pinhole_of, undistort_options
 from reloc_cli.mapping.run_state import KeptFrame, MapRun
 from reloc_cli.mapping.sfm_stages import pycolmap_version
-from reloc_cli.mapping.split import block_test_positions
 
 if TYPE_CHECKING:
     from reloc_cli.mapping.config import MapConfig
@@ -35,7 +34,11 @@ def _centres(reconstruction) -> dict[str, np.ndarray]:
     }
 
 
-def _similarity(run: MapRun, reconstruction) -> tuple[F.Similarity, dict[str, Any]]:
+def _similarity(
+    run: MapRun, reconstruction, train: set[str]
+) -> tuple[F.Similarity, dict[str, Any]]:
+    """The map's scale and frame. The default normalisation (median point depth) and
+    --gravity-up read the training frames only (test frames have no points anyway)."""
     config = run.config
     centres = _centres(reconstruction)
     info: dict[str, Any]
@@ -73,14 +76,9 @@ def _similarity(run: MapRun, reconstruction) -> tuple[F.Similarity, dict[str, An
             "normalised": f"median point depth {F.ARBITRARY_MEDIAN_DEPTH:g} units",
         }
     if config.gravity_up:
-        R_wc = np.array(
-            [
-                np.asarray(im.cam_from_world().matrix())[:, :3].T
-                for im in reconstruction.images.values()
-                if im.has_pose
-            ]
-        )
-        up = F.gravity_up(R_wc, sim.apply(np.array(list(centres.values()))))
+        poses = [im for im in reconstruction.images.values() if im.has_pose and im.name in train]
+        R_wc = np.array([np.asarray(im.cam_from_world().matrix())[:, :3].T for im in poses])
+        up = F.gravity_up(R_wc, sim.apply(np.array([centres[im.name] for im in poses])))
         sim = sim.then(up)
         info["gravity_up"] = True
     info["new_from_sfm"] = sim.to_dict()
@@ -178,20 +176,23 @@ def write_dataset(
 ) -> dict[str, Any]:
     """Write the dataset under ``run.out`` and return map.json's content (written last).
 
-    raw: the mapped reconstruction; undistorted: its PINHOLE copy, which is scaled and
-    framed here (``mapping.frame``) and written; t_start: perf_counter at the run's start.
+    raw: the mapped reconstruction with the test frames registered into it (poses
+    only); undistorted: its PINHOLE copy, which is scaled and framed here
+    (``mapping.frame``) and written; models: the mapping stage's record (model sizes,
+    final adjustment), the checks and the registration of the test frames (its
+    ``registered`` are the test split); t_start: perf_counter at the run's start.
     """
     config, out = run.config, run.out
     t0, c0 = time.perf_counter(), time.process_time()
     cameras = _cameras(raw, undistorted)
-    stats = _model_stats(raw)
-    sim, scale_info = _similarity(run, undistorted)
-    undistorted.transform(sim.to_pycolmap())
+    registration = models.get("registration", {"registered": {}, "failed": []})
+    test_set = set(registration["registered"])
     registered = {im.name for im in undistorted.images.values() if im.has_pose}
-    order = [f.name for f in frames if f.name in registered]  # time (video) or name order
-    tests = [
-        order[i] for i in block_test_positions(len(order), config.test_fraction, config.test_blocks)
-    ]
+    train_set = registered - test_set
+    stats = _model_stats(raw)
+    sim, scale_info = _similarity(run, undistorted, train_set)
+    undistorted.transform(sim.to_pycolmap())
+    tests = [f.name for f in frames if f.name in test_set]  # time (video) or name order
     unregistered = [f.name for f in frames if f.name not in registered]
     (out / D.MAP_FILE).unlink(missing_ok=True)  # unfinished until written again
     _write_model(undistorted, out)
@@ -213,7 +214,7 @@ def write_dataset(
             f"{f.name} {f.source} {'-' if f.timestamp_s is None else f'{f.timestamp_s:.6f}'} "
             f"{'-' if f.sharpness is None else f'{f.sharpness:.1f}'} "
             f"{int(f.name in registered)} "
-            f"{'test' if f.name in set(tests) else ('train' if f.name in registered else '-')}\n"
+            f"{'test' if f.name in test_set else ('train' if f.name in registered else '-')}\n"
             for f in frames
         ),
     )
@@ -225,6 +226,11 @@ def write_dataset(
         run.messages.append(
             f"{len(unregistered)} of {len(frames)} frames did not register (listed in "
             f"{out / D.UNREGISTERED_FILE}), e.g. {unregistered[0]}"
+        )
+    if registration["failed"]:
+        run.messages.append(
+            f"{len(registration['failed'])} test frames did not register into the map and "
+            f"are not in the test split (e.g. {registration['failed'][0]})"
         )
     if scale_info["units"] == D.UNITS_ARBITRARY:
         run.messages.append(
@@ -246,14 +252,20 @@ def write_dataset(
             "registered": len(registered),
             "unregistered": len(unregistered),
             "test": len(tests),
-            "train": len(registered) - len(tests),
+            "train": len(train_set),
+            "test_unregistered": len(registration["failed"]),
             **match_counts,
         },
         "registered_share": len(registered) / len(frames),
+        "train_registered_share": len(train_set)
+        / max(1, len(frames) - len(tests) - len(registration["failed"])),
         "model": {
             **stats,
             "models_found": models["model_sizes"],
-            "mapper": config.sfm.mapper,
+            "final_adjustment": models.get("final_adjustment", {}),
+            "checks": models.get("checks", {}),
+            "mapper": models.get("mapper_used", config.sfm.mapper),
+            "mappers_tried": models.get("models_tried", {}),
             "matcher": matcher,
             "loop_detection": bool(config.sfm.vocab_tree) and matcher == "sequential",
         },
@@ -262,6 +274,9 @@ def write_dataset(
             "file": SPLIT_FILE,
             "fraction": config.test_fraction,
             "blocks": config.test_blocks,
+            "protocol": "test frames chosen in time blocks of the kept frames before "
+            "mapping, registered into the finished training map (poses only)",
+            "test_inliers": registration["registered"],
         },
         "options": _options(config),
         "seconds": {k: round(v, 3) for k, v in run.seconds.items()},
