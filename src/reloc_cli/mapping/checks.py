@@ -10,9 +10,11 @@ the model's relative pose. So:
 1. **Pairs**: for each verified pair of registered images with at least
    ``PAIR_MIN_INLIERS`` inliers, the median Sampson distance (pixels) of its inlier
    matches under the model's two cameras and relative pose. A pair over
-   ``PAIR_MAX_PX`` disagrees with the model; the share of such pairs (and the frames
-   they join) is the check. A scale break, a mirrored part or a misplaced piece
-   shows here.
+   ``PAIR_MAX_PX`` disagrees with the model; more than ``MAX_BAD_PAIRS`` of them, or
+   ``MAX_GROSS_PAIRS`` over ``GROSS_PX`` (healthy maps of hololens-cafe: at most 7 px;
+   a broken one: pairs 100-400 px off), fail the check. A misplaced or mirrored
+   piece shows here; a scale break along a chain of nearly collinear steps may not
+   (a global mapper's directions can all agree with it), hence 3.
 2. **Connectivity**: the view graph of verified pairs (``PAIR_MIN_INLIERS``) cut into
    connected groups; photos of two places that share no view come out as two groups
    of frames, and the map can only hold one of them.
@@ -39,6 +41,9 @@ PAIR_MAX_PX = 3.0
 """Median Sampson distance (px) over which a pair disagrees with the model."""
 MAX_BAD_PAIRS = 0.05
 """Share of disagreeing pairs over which the map is broken."""
+GROSS_PX = 20.0
+"""A pair this far off (median px) has images the model places where their matches cannot be."""
+MAX_GROSS_PAIRS = 3
 GROUP_SHARE = 0.1
 """A second group of connected frames this large (share of the frames) is a problem."""
 STEP_RATIO = 5.0
@@ -206,11 +211,13 @@ def check_model(
         centres = [np.asarray(by_name[n].projection_center()) for n in order if n in by_name]
         checks.quarter_steps = quarter_steps(centres)
     share = len(bad) / checks.pairs_judged if checks.pairs_judged else 0.0
-    if share > MAX_BAD_PAIRS:
+    gross = sum(1 for j in bad if not j[2] <= GROSS_PX)
+    if share > MAX_BAD_PAIRS or gross >= MAX_GROSS_PAIRS:
         a, b, px = bad[0]
         checks.problems.append(
             f"the model disagrees with {len(bad)} of {checks.pairs_judged} matched image pairs "
-            f"({100 * share:.0f}%; worst {a} - {b}, {px:.1f} px off the epipolar line): parts "
+            f"({100 * share:.0f}%, {gross} by over {GROSS_PX:g} px; worst {a} - {b}, "
+            f"{px:.1f} px off the epipolar line): parts "
             "of the map are misplaced or at different scales; try the other --mapper, more "
             "overlap between frames, or a known --K"
         )

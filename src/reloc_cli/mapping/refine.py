@@ -38,6 +38,14 @@ def _options(options: SfmOptions, principal_point: bool) -> pycolmap.BundleAdjus
     return ba
 
 
+def _adjust(reconstruction, options: pycolmap.BundleAdjustmentOptions) -> None:
+    level = pycolmap.logging.minloglevel  # pycolmap's bundle adjustment resets it to INFO
+    try:
+        pycolmap.bundle_adjustment(reconstruction, options)
+    finally:
+        pycolmap.logging.minloglevel = level
+
+
 def _unconstrained(before: dict[int, float], after) -> str | None:
     """Why the refined cameras are not to be trusted, or None."""
     for camera_id, camera in after.cameras.items():
@@ -73,9 +81,9 @@ def final_adjustment(reconstruction, options: SfmOptions) -> tuple[Any, dict[str
         reason = f"a camera has fewer than {MIN_IMAGES} registered images"
     if reason is None:
         trial = pycolmap.Reconstruction(reconstruction)
-        pycolmap.bundle_adjustment(trial, _options(options, principal_point=True))
+        _adjust(trial, _options(options, principal_point=True))
         reason = _unconstrained(before, trial)
         if reason is None:
             return trial, {"principal_point": True, "reason": None}
-    pycolmap.bundle_adjustment(reconstruction, _options(options, principal_point=False))
+    _adjust(reconstruction, _options(options, principal_point=False))
     return reconstruction, {"principal_point": False, "reason": reason}

@@ -273,7 +273,7 @@ def reconstruct(
     synthetic loop; with it, 0.7 cm / 0.4° there).
     """
     mapper = mapper or options.mapper
-    level = pycolmap.logging.minloglevel  # the incremental pipeline resets it
+    level = pycolmap.logging.minloglevel  # a mapper may reset it
     out_dir.mkdir(parents=True, exist_ok=True)
     if progress:
         progress("mapping", 0, num_images)

@@ -203,8 +203,10 @@ def _mapped(run: MapRun, mapper: str, count: int, order: list[str]):
 
 
 def _better(a, b) -> bool:
-    """Model a (reconstruction, checks) over b: more registered (by over 2% of b), else
-    fewer pairs that disagree with it."""
+    """Model a (reconstruction, checks) over b: passing its checks where b fails, else
+    more registered (by over 2% of b), else fewer pairs that disagree with it."""
+    if a[1].ok != b[1].ok:
+        return a[1].ok
     na, nb = a[0].num_reg_images(), b[0].num_reg_images()
     if abs(na - nb) > 0.02 * max(nb, 1):
         return na > nb
