@@ -33,7 +33,16 @@ def test_a_truncated_image_after_prepare(command: str, tmp_path: Path, trained: 
     if command == "train":
         args = ["train", box.path, "--out", tmp_path / "run", "--iterations", "2", *TINY]
     else:
-        args = ["localize", "--scene", box.path, "--model", trained, "--out", tmp_path / "p.txt"]
+        args = [
+            "localize",
+            "--scene",
+            box.path,
+            "--model",
+            trained,
+            "--out",
+            tmp_path / "p.txt",
+            "--other-scene",
+        ]
     one_line(invoke(*args, "-q"), image.name, "truncated PNG")
 
 

@@ -3,31 +3,24 @@ before any input is read; ``localize.py`` runs it."""
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from reloc_cli.errors import ConfigError
-from reloc_cli.options import at_least, non_negative, one_of, option, positive, settle
+from reloc_cli.options import (
+    at_least,
+    non_negative,
+    one_of,
+    option,
+    parse_intrinsics,
+    positive,
+    settle,
+)
 from reloc_cli.solver.base import SOLVERS, SolverOptions
 
 METHODS = ("network", "sift")
 SIFT_THRESHOLD_PX = 8.0
 """--method sift's inlier threshold when --threshold is not given (native pixels)."""
-
-
-def parse_intrinsics(text: Any, _: Any = None) -> tuple[float, float, float, float]:
-    """``fx,fy,cx,cy`` -> four floats; a ConfigError naming the expected form otherwise."""
-    if isinstance(text, list | tuple):
-        text = ",".join(str(v) for v in text)
-    try:
-        values = tuple(float(p.strip()) for p in str(text).split(","))
-    except ValueError:
-        values = ()
-    if len(values) != 4 or not all(map(math.isfinite, values)) or min(values[:2]) <= 0:
-        raise ConfigError(f"--K must be fx,fy,cx,cy with positive focal lengths, got {text!r}")
-    return values  # type: ignore[return-value]
 
 
 @dataclass(frozen=True)
@@ -46,7 +39,14 @@ class LocalizeConfig:
         None, "Run folder (or checkpoint.pt, best.pt) of `reloc train`; not used by --method sift."
     )
     images: tuple[str, ...] = ()
-    scene: Path | None = option(None, "Scene file of `reloc prepare`; localize its --split.")
+    scene: Path | None = option(
+        None, "Scene file of `reloc prepare`; localize its --split. Another scene than the "
+        "model's is refused (see --other-scene).",
+    )  # fmt: skip
+    other_scene: bool = option(
+        False, "Localize --scene even when it is not the scene the model was trained on.",
+        flag="--other-scene",
+    )  # fmt: skip
     split: str = option("test", "Split of --scene.")
     focal: float | None = option(
         None, "Focal length (px) of loose images; principal point at the image centre.",
@@ -58,7 +58,7 @@ class LocalizeConfig:
     )  # fmt: skip
     camera: Path | None = option(
         None, "Loose images from the camera of a `reloc map` dataset: its calibration, images "
-        "undistorted as the map's were.",
+        "undistorted as the map's were.", none="the camera of the model's scene",
     )  # fmt: skip
     method: str = option(
         "network", "network: the learned localizer (--model); sift: the classical SIFT + PnP "
@@ -75,7 +75,7 @@ class LocalizeConfig:
     )  # fmt: skip
     references: Path | None = option(
         None, "Scene file whose training frames refine the poses of loose images.",
-        none="--scene",
+        none="--scene, else the scene the model was trained on",
     )  # fmt: skip
     solver: str = option("ours", "Pose solver: " + ", ".join(SOLVERS) + ".", check=one_of(SOLVERS))
     solver_options: SolverOptions = field(default_factory=SolverOptions)

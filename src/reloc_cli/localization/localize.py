@@ -13,13 +13,11 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from reloc_cli import __version__
 from reloc_cli.atomic import write_text_atomic
 from reloc_cli.devices import resolve_device
 from reloc_cli.errors import ConfigError, InputError
@@ -30,6 +28,13 @@ from reloc_cli.localization.inputs import QueryImage, loose_images, scene_images
 from reloc_cli.localization.output_checks import check_pose_outputs
 from reloc_cli.localization.photometric import PhotometricRefiner
 from reloc_cli.localization.pose_file import write_pose_file
+from reloc_cli.localization.run_scene import (
+    NO_SCENE,
+    RunScene,
+    check_scene_flag,
+    read_run_scene,
+    run_references,
+)
 from reloc_cli.localization.step import (
     UNREADABLE,
     FrameResult,
@@ -41,51 +46,13 @@ from reloc_cli.localization.step import (
     sift_frame,
     unreadable_result,
 )
+from reloc_cli.localization.summary import LocalizeSummary, side_content
 from reloc_cli.model.inference import InferenceModel, ModelLoader
 from reloc_cli.progress import SILENT, ProgressSink, running
 from reloc_cli.scene.io import load_scene
-from reloc_cli.training.config import TrainConfig
-
-SIDE_FORMAT = "reloc-localize"
-SIDE_VERSION = 1
 
 
-@dataclass(frozen=True)
-class LocalizeSummary:
-    out: Path
-    side_file: Path
-    frames: list[FrameResult]
-
-    @property
-    def num_images(self) -> int:
-        return len(self.frames)
-
-    @property
-    def num_solved(self) -> int:
-        return sum(f.record.ok for f in self.frames)
-
-    @property
-    def num_failed(self) -> int:
-        return self.num_images - self.num_solved
-
-    @property
-    def unreadable(self) -> list[FrameResult]:
-        """Loose images that could not be read (written as failed, named in the summary)."""
-        return [f for f in self.frames if f.reason == UNREADABLE]
-
-    def _median(self, values: list[float]) -> float:
-        return float(np.median(values)) if values else 0.0
-
-    @property
-    def median_network_ms(self) -> float:
-        return self._median([f.network_ms for f in self.frames if f.reason != UNREADABLE])
-
-    @property
-    def median_solver_ms(self) -> float:
-        return self._median([f.solver_ms for f in self.frames if f.reason != UNREADABLE])
-
-
-def _queries(config: LocalizeConfig) -> tuple[list[QueryImage], str | None]:
+def _queries(config: LocalizeConfig, run: RunScene) -> tuple[list[QueryImage], str | None]:
     if config.scene is not None:
         if config.images:
             raise ConfigError("pass images or --scene, not both")
@@ -97,7 +64,8 @@ def _queries(config: LocalizeConfig) -> tuple[list[QueryImage], str | None]:
         return queries[:: config.every], name
     if not config.images:
         raise ConfigError("nothing to localize: pass image files, folders or globs, or --scene")
-    return loose_images(config.images, config.focal, config.intrinsics, config.camera), None
+    queries = loose_images(config.images, config.focal, config.intrinsics, config.camera, run)
+    return queries, None
 
 
 def _batches(
@@ -136,7 +104,10 @@ def localize(
     load_image = image_loader or default_image_loader
 
     check_config(config)
-    queries, scene_name = _queries(config)
+    run = read_run_scene(config.model) if config.method == "network" else NO_SCENE
+    check_scene_flag(run, config.scene, config.other_scene)
+    queries, scene_name = _queries(config, run)
+    references = references_path(config, run)
     check_pose_outputs(
         config.out,
         side_file_path(config.out),
@@ -162,12 +133,14 @@ def localize(
             path = require_model(config.model)
             device = resolve_device(config.device)
             model = (model_loader or default_model_loader)(path, device)
-            frames = _localize_network(config, queries, model, done, load_image)
+            frames = _localize_network(config, queries, model, done, load_image, references)
             method_info = {}
     summary = LocalizeSummary(Path(config.out), side_file_path(config.out), frames)
     total_s = time.perf_counter() - t_start
     write_pose_file(summary.out, [f.record for f in frames])
-    side = _side_content(config, model, scene_name, summary, total_s, device, method_info)
+    side = side_content(
+        config, model, scene_name, summary, total_s, device, method_info, run, references
+    )
     write_text_atomic(summary.side_file, json.dumps(side, indent=2, allow_nan=False) + "\n")
     return summary
 
@@ -178,10 +151,11 @@ def _localize_network(
     model: InferenceModel,
     done,
     load_image: ImageLoader,
+    references: Path | None = None,
 ) -> list[FrameResult]:
     results: list[FrameResult | None] = [None] * len(queries)
     solved = 0
-    refiner = photometric_refiner(config)
+    refiner = photometric_refiner(config, references)
     readable = []
     for i, q in enumerate(queries):
         if q.problem:  # a loose image whose header is unreadable: failed, the rest go on
@@ -228,11 +202,26 @@ def _none_readable(n: int, detail: str) -> str:
     return f"none of the {n} images can be read: {detail}" if n > 1 else detail
 
 
-def photometric_refiner(config: LocalizeConfig) -> PhotometricRefiner | None:
-    """The refiner over ``config.references`` (or ``config.scene``), or None when off
-    or when that scene has no dense depth; an explicit ``references`` without dense
-    depth is an error."""
-    path = config.references if config.references is not None else config.scene
+def references_path(config: LocalizeConfig, run: RunScene = NO_SCENE) -> Path | None:
+    """The scene whose training frames refine the poses: ``--references``, else
+    ``--scene``, else (loose images) the scene the run was trained on; None when the
+    refinement is off. A run's scene that was moved or changed is an InputError."""
+    if not config.photometric or config.method != "network":
+        return None
+    if config.references is not None:
+        return Path(config.references)
+    if config.scene is not None:
+        return Path(config.scene)
+    return run_references(run)
+
+
+def photometric_refiner(
+    config: LocalizeConfig, references: Path | None = None
+) -> PhotometricRefiner | None:
+    """The refiner over ``references`` (default: ``references_path(config)``), or None
+    when off or when that scene has no dense depth; an explicit ``--references``
+    without dense depth is an error."""
+    path = references if references is not None else references_path(config)
     if not config.photometric or path is None:
         return None
     scene = load_scene(path)
@@ -271,109 +260,3 @@ def _localize_sift(
         "pnp": "pycolmap LO-RANSAC + refinement, native pixels",
     }
     return results, info
-
-
-def _training_settings(model: InferenceModel | None) -> dict[str, Any] | None:
-    """The model's recipe, precision and active loss terms (with weights and steps)."""
-    if model is None:
-        return None
-    try:
-        config = TrainConfig.from_dict(model.config)
-    except Exception:  # an older or foreign config: keep what is readable
-        return {"recipe": model.config.get("recipe"), "loss": model.config.get("loss")}
-    return {
-        "recipe": config.recipe,
-        "loss": config.loss,
-        "precision": config.run.precision,
-        "iterations": config.optim.iterations,
-        "minutes": config.optim.minutes,
-        "cap_minutes": config.optim.cap_minutes,
-        "loss_terms": config.loss_terms(),
-    }
-
-
-def _intrinsics_meta(config: LocalizeConfig) -> Any:
-    if config.scene is not None:
-        return "scene"
-    if config.camera is not None:
-        return {"camera": str(Path(config.camera).resolve())}
-    return {"focal": config.focal} if config.focal is not None else {"K": config.intrinsics}
-
-
-def _photometric_meta(config: LocalizeConfig, summary: LocalizeSummary) -> dict[str, Any] | None:
-    tried = [f for f in summary.frames if f.refine]
-    if config.method != "network" or not tried:
-        return None
-    path = config.references if config.references is not None else config.scene
-    return {
-        "references": str(Path(path).resolve()) if path is not None else None,
-        "refined": sum(f.refine == "refined" for f in tried),
-        "kept_ransac_pose": sum(f.refine != "refined" for f in tried),
-    }
-
-
-def _side_content(
-    config: LocalizeConfig,
-    model: InferenceModel | None,
-    scene_name: str | None,
-    summary: LocalizeSummary,
-    total_s: float,
-    device,
-    method_info: dict[str, Any],
-) -> dict[str, Any]:
-    def finite(x: float) -> float | None:
-        return float(x) if np.isfinite(x) else None
-
-    return {
-        "format": SIDE_FORMAT,
-        "version": SIDE_VERSION,
-        "reloc_version": __version__,
-        "pose_file": summary.out.name,
-        "poses": "cam_from_world, quaternion w first, translation in metres",
-        "method": config.method,
-        "model": str(Path(config.model).resolve()) if model is not None else None,
-        "arch": model.arch if model is not None else None,
-        "iteration": int(model.iteration) if model is not None else None,
-        "loss_spec": model.loss_spec if model is not None else None,
-        "model_image_height": int(model.image_height) if model is not None else None,
-        "training": _training_settings(model),
-        "sift_map": method_info or None,
-        "scene": str(Path(config.scene).resolve()) if config.scene is not None else None,
-        "split": config.split if config.scene is not None else None,
-        "scene_name": scene_name
-        if scene_name is not None
-        else (model.scene_name if model is not None else None),
-        "intrinsics": _intrinsics_meta(config),
-        "solver": config.solver,
-        "solver_options": config.solver_options.to_dict(),
-        "photometric": _photometric_meta(config, summary),
-        "seed": config.seed,
-        "device": str(device) if device is not None else "cpu",
-        "batch_size": config.batch_size,
-        "counts": {
-            "images": summary.num_images,
-            "solved": summary.num_solved,
-            "failed": summary.num_failed,
-        },
-        "timing": {
-            "total_s": round(total_s, 3),
-            "median_network_ms": round(summary.median_network_ms, 3),
-            "median_solver_ms": round(summary.median_solver_ms, 3),
-        },
-        "frames": [
-            {
-                "name": f.record.name,
-                "status": "ok" if f.record.ok else "failed",
-                "reason": f.reason or None,
-                "detail": f.detail or None,
-                "inliers": f.record.inliers,
-                "valid_points": f.valid_points,
-                "input_size": list(f.input_size),
-                "network_ms": finite(round(f.network_ms, 3)),
-                "solver_ms": finite(round(f.solver_ms, 3)),
-                "refine": f.refine or None,
-                "refine_ms": finite(round(f.refine_ms, 3)),
-            }
-            for f in summary.frames
-        ],
-    }
