@@ -4,20 +4,17 @@ it is on only for an ang loss with a weight."""
 
 from __future__ import annotations
 
-import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from helpers.box_scene import BoxScene, build_box_scene, cast
-from reloc_cli.geometry import scale_intrinsics
+from helpers.box_scene import build_box_scene, with_true_depth
 from reloc_cli.losses.batch import PointTargets
 from reloc_cli.losses.multiview import point_term, sample_at_keypoints
 from reloc_cli.losses.options import LossOptions
 from reloc_cli.losses.terms import LossPlan, parse_loss_spec
-from reloc_cli.scene.data import DenseDepth, SceneData
 from reloc_cli.training.dense_targets import frame_points, points_in_sample
 
 
@@ -31,27 +28,10 @@ def test_point_term_is_the_summed_distance_over_the_cells() -> None:
     assert float(point_term(grid, None)) == 0.0
 
 
-def _with_true_depth(box: BoxScene) -> tuple[SceneData, np.ndarray]:
-    """The box scene with a 'swept' depth at half size equal to the true camera depth."""
-    scene = box.scene
-    train = scene.split_indices("train")
-    maps, Ks = [], []
-    for f in train:
-        frame = scene.frames[int(f)]
-        h, w = frame.height // 2, frame.width // 2
-        v, u = np.mgrid[0:h, 0:w]
-        native = (np.stack([u.ravel(), v.ravel()], 1) + 0.5) / 0.5 - 0.5
-        world, _ = cast(frame.K, frame.world_from_cam, native)
-        cam = world @ frame.cam_from_world[:3, :3].T + frame.cam_from_world[:3, 3]
-        maps.append(cam[:, 2].reshape(h, w).astype(np.float32))
-        Ks.append(scale_intrinsics(frame.K, 0.5))
-    dense = DenseDepth(np.asarray(train, np.int64), np.stack(maps), np.stack(Ks), 0.5)
-    return dataclasses.replace(scene, dense=dense), train
-
-
 def test_the_swept_points_land_on_the_true_surface(tmp_path: Path) -> None:
     box = build_box_scene(tmp_path, train_per_sequence=2, train_sequences=1, test_frames=1)
-    scene, train = _with_true_depth(box)
+    scene = with_true_depth(box).scene
+    train = scene.split_indices("train")
     first = scene.frames[int(train[0])]
     size = (first.width, first.height)
     points = frame_points(scene, train, size, torch.device("cpu"))

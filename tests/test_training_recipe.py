@@ -10,7 +10,8 @@ from typing import Any
 
 import pytest
 
-from helpers.box_scene import BoxScene
+from helpers.box_scene import BoxScene, with_true_depth
+from reloc_cli.errors import ConfigError
 from reloc_cli.training.checkpoint import stored_config
 from reloc_cli.training.config import OPTION_GROUPS, TrainConfig, build_config, recipe_overrides
 from reloc_cli.training.loop import train
@@ -109,7 +110,7 @@ def test_warmup_and_cosine_schedule() -> None:
 def test_fast_recipe_smoke_run_lowers_the_loss(
     box_scenes: Callable[..., BoxScene], tmp_path: Path
 ) -> None:
-    box = box_scenes(width=64, height=48, train_per_sequence=6)
+    box = with_true_depth(box_scenes(width=64, height=48, train_per_sequence=6))
     config = build_config(
         box.path, tmp_path / "run", recipe="fast", loss="ang+multi", arch="tiny",
         image_height=48, crop_size=(32, 24), iterations=100, warmup_iterations=10,
@@ -117,8 +118,23 @@ def test_fast_recipe_smoke_run_lowers_the_loss(
     )  # fmt: skip
     result = train(config)
     assert result.sample_size == (32, 24) and result.iteration == 100
-    losses = [r["loss"] for r in read_metrics(tmp_path / "run" / "metrics.jsonl")]
+    rows = read_metrics(tmp_path / "run" / "metrics.jsonl")
+    losses = [r["loss"] for r in rows]
     assert losses[-1] < 0.9 * losses[0], losses
+    assert all(r["depth"] > 0 for r in rows if "depth" in r) and any("depth" in r for r in rows)
+
+
+def test_fast_on_a_scene_without_dense_depth_is_one_line(
+    box_scenes: Callable[..., BoxScene], tmp_path: Path
+) -> None:
+    box = box_scenes(width=64, height=48, train_per_sequence=3)  # prepared without depth
+    config = build_config(
+        box.path, tmp_path / "run", recipe="fast", loss="ang+multi", arch="tiny",
+        image_height=48, iterations=2, device="cpu", threads=1,
+    )  # fmt: skip
+    with pytest.raises(ConfigError, match="pass --lambda-depth 0"):
+        train(config)
+    assert not (tmp_path / "run" / "checkpoint.pt").exists()
 
 
 def test_fast_warm_start_follows_a_longer_run() -> None:
@@ -171,7 +187,7 @@ def test_the_input_height_follows_the_scenes_keypoints_per_cell(
     config = build_config(
         sparse.path, tmp_path / "run", recipe="fast", loss="ang+multi", arch="tiny",
         image_height=48, height_from_scene=True, crop_size=(40, 32), iterations=3,
-        warmup_iterations=1, log_every=1, device="cpu", threads=1,
+        warmup_iterations=1, log_every=1, device="cpu", threads=1, lambda_depth=0.0,
     )  # fmt: skip
     result = train(config)
     assert result.image_size == (32, 24) and result.sample_size == (32, 24)
@@ -185,7 +201,7 @@ def test_the_input_height_follows_the_scenes_keypoints_per_cell(
         sparse.path, tmp_path / "run", recipe="fast", stored=stored_config(tmp_path / "run"),
         resume=True, iterations=5,
         loss="ang+multi", arch="tiny", image_height=48, height_from_scene=True,
-        crop_size=(40, 32), warmup_iterations=1, log_every=1, threads=1,
+        crop_size=(40, 32), warmup_iterations=1, log_every=1, threads=1, lambda_depth=0.0,
     )  # fmt: skip
     assert named.losses.warm_iterations == 5
     resumed = train(named)

@@ -93,8 +93,9 @@ def test_paper_cambridge_recipe_is_the_papers_schedule() -> None:
 def test_loss_terms_name_the_warm_start() -> None:
     fast = build_config(Path("s.h5"), Path("o"), recipe="fast", loss="ang+multi")
     terms = {t["term"]: t for t in fast.loss_terms()}
-    assert set(terms) == {"single", "multi", "tri"}
+    assert set(terms) == {"single", "multi", "tri", "depth"}
     assert "not in the paper" in terms["tri"]["what"]
+    assert "not in the paper" in terms["depth"]["what"] and terms["depth"]["weight"] == 100.0
     # fast: the single-view term 100x heavier against multi and tri than the paper's
     assert (terms["multi"]["weight"], terms["tri"]["weight"]) == (0.6, 100.0)
     paper = build_config(Path("s.h5"), Path("o"), loss="ang+multi")

@@ -9,6 +9,7 @@ reprojects); the ``box`` and ``box_scenes`` fixtures of ``tests/conftest.py`` bu
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -16,8 +17,8 @@ import cv2
 import numpy as np
 
 from reloc_cli.data.frame import Frame
-from reloc_cli.geometry import invert_rigid, project, rigid
-from reloc_cli.scene.data import CovisibilityTable, SceneData
+from reloc_cli.geometry import invert_rigid, project, rigid, scale_intrinsics
+from reloc_cli.scene.data import CovisibilityTable, DenseDepth, SceneData
 
 ROOM_HALF = np.array([2.0, 1.2, 2.0])  # metres; the room is [-h, h] on each axis
 
@@ -186,3 +187,26 @@ def cell_world_points(frame: Frame, width: int, height: int) -> np.ndarray:
     uv = np.stack([(8 * c.ravel() + 4) / sx - 0.5, (8 * r.ravel() + 4) / sy - 0.5], 1)
     xyz, _ = cast(frame.K, frame.world_from_cam, uv)
     return xyz.T.reshape(3, height // 8, width // 8)
+
+
+def with_true_depth(box: BoxScene) -> BoxScene:
+    """The box scene with a 'swept' dense depth at half size equal to the true camera
+    depth of its training frames, saved over its scene file."""
+    from reloc_cli.scene.io import save_scene
+
+    scene = box.scene
+    train = scene.split_indices("train")
+    maps, Ks = [], []
+    for f in train:
+        frame = scene.frames[int(f)]
+        h, w = frame.height // 2, frame.width // 2
+        v, u = np.mgrid[0:h, 0:w]
+        native = (np.stack([u.ravel(), v.ravel()], 1) + 0.5) / 0.5 - 0.5
+        world, _ = cast(frame.K, frame.world_from_cam, native)
+        cam = world @ frame.cam_from_world[:3, :3].T + frame.cam_from_world[:3, 3]
+        maps.append(cam[:, 2].reshape(h, w).astype(np.float32))
+        Ks.append(scale_intrinsics(frame.K, 0.5))
+    dense = DenseDepth(np.asarray(train, np.int64), np.stack(maps), np.stack(Ks), 0.5)
+    scene = dataclasses.replace(scene, dense=dense)
+    save_scene(box.path, scene)
+    return dataclasses.replace(box, scene=scene)

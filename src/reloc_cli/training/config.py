@@ -233,8 +233,8 @@ def flat_options(d: dict[str, Any]) -> dict[str, Any]:
 
 
 FAST_CAP_MINUTES = 14.0
-"""The fast recipe's time cap: its 16000 steps, or as many as 14 minutes of training
-allow on a slower machine, the schedule decayed either way."""
+"""The fast recipe's time cap: its 48000 steps, or as many as 14 minutes of training
+allow on a slower machine, the schedule decayed either way (a run cut short says so)."""
 
 RECIPES: dict[str, dict[str, Any]] = {
     # the paper's 7-Scenes settings are the options' defaults
@@ -252,12 +252,13 @@ RECIPES: dict[str, dict[str, Any]] = {
     # A CPU recipe, not the paper's method (docs/training.md's recipe table; why each
     # value: docs/results.md, "The `fast` recipe's settings"). It never changes the loss
     # spec; it adds the triangulated warm start (sparse SfM points as supervision, not in
-    # the paper) for the whole run, because without it depth runs away.
+    # the paper) for the whole run, because without it depth runs away, and the dense
+    # warm start (prepare's plane-sweep depth, from the images and poses) beside it.
     "fast": {
         "arch": "quarter",
         "image_height": 240,
         "height_from_scene": True,
-        "iterations": 16000,
+        "iterations": 48000,
         "cap_minutes": FAST_CAP_MINUTES,
         "lr": 1e-3,
         "warmup_iterations": 200,
@@ -265,12 +266,15 @@ RECIPES: dict[str, dict[str, Any]] = {
         "batch_size": 2,
         "crop_size": (160, 120),
         "crops_per_frame": 1,
-        "warm_iterations": 16000,
+        "warm_iterations": 48000,
         # the single-view term weighs 100x more against the multi-view term than at the
         # paper's lambda of 60, and 10x more against the warm start than at its default
         # of 1000 (Adam ignores the loss's overall scale)
         "lambda_multi": 0.6,
         "lambda_tri": 100.0,
+        # the dense warm start (prepare's plane-sweep depth as supervision, not in the
+        # paper) beside the sparse one, at the sparse one's weight
+        "lambda_depth": 100.0,
         "precision": "auto",
         "checkpoint_every": 1000,
         "log_every": 50,
