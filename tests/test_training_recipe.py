@@ -124,17 +124,27 @@ def test_fast_recipe_smoke_run_lowers_the_loss(
     assert all(r["depth"] > 0 for r in rows if "depth" in r) and any("depth" in r for r in rows)
 
 
-def test_fast_on_a_scene_without_dense_depth_is_one_line(
+def test_fast_on_a_scene_without_dense_depth_says_its_dense_warm_start_is_off(
     box_scenes: Callable[..., BoxScene], tmp_path: Path
 ) -> None:
     box = box_scenes(width=64, height=48, train_per_sequence=3)  # prepared without depth
-    config = build_config(
-        box.path, tmp_path / "run", recipe="fast", loss="ang+multi", arch="tiny",
-        image_height=48, iterations=2, device="cpu", threads=1,
-    )  # fmt: skip
+    tiny = dict(
+        arch="tiny", image_height=48, crop_size=(32, 24), iterations=2, device="cpu", threads=1
+    )
+    config = build_config(box.path, tmp_path / "run", recipe="fast", loss="ang+multi", **tiny)
+    assert config.losses.lambda_depth == 100.0 and config.losses.depth_from_scene
+    result = train(config)
+    assert result.depth_note is not None and "no dense depth" in result.depth_note
+    stored = json.loads((tmp_path / "run" / "config.json").read_text())
+    assert stored["config"]["losses"]["lambda_depth"] == 0.0  # the weight used
+    assert stored["result"]["dense_warm_start"] == result.depth_note
+    asked = build_config(
+        box.path, tmp_path / "run2", recipe="fast", loss="ang+multi", lambda_depth=100.0, **tiny
+    )
+    assert not asked.losses.depth_from_scene
     with pytest.raises(ConfigError, match="pass --lambda-depth 0"):
-        train(config)
-    assert not (tmp_path / "run" / "checkpoint.pt").exists()
+        train(asked)
+    assert not (tmp_path / "run2" / "checkpoint.pt").exists()
 
 
 def test_fast_warm_start_follows_a_longer_run() -> None:

@@ -87,6 +87,8 @@ def summary_table(result: TrainResult) -> Table:
     ]
     if result.input_note:
         rows.append(("input height", f"{result.input_note} (--image-height fixes it)"))
+    if result.depth_note:
+        rows.append(("dense warm start", result.depth_note))
     if "loss" in m:
         rows.append(("final loss", f"{m['loss']:.4g}"))
     if "valid_share" in m:

@@ -96,6 +96,14 @@ class LossOptions:
         "the predictions and the swept points, pixels per metre (0: off).",
         check=non_negative,
     )
+    depth_from_scene: bool = option(
+        False,
+        "The dense warm start off, said in the summary, on a scene without dense depth "
+        "(prepare wrote none); an explicit --lambda-depth fixes it, and such a scene is then "
+        "an error. Resolved when the run starts: the stored config holds the weight used.",
+        flag="--depth-from-scene/--depth-required",
+        paper=True,
+    )
     photo_alpha: float = option(0.85, "Eq. 6's SSIM weight.", check=between(0, 1), cli=False)
     min_depth: float = option(
         0.1,

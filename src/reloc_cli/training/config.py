@@ -275,6 +275,7 @@ RECIPES: dict[str, dict[str, Any]] = {
         # the dense warm start (prepare's plane-sweep depth as supervision, not in the
         # paper) beside the sparse one, at the sparse one's weight
         "lambda_depth": 100.0,
+        "depth_from_scene": True,
         "precision": "auto",
         "checkpoint_every": 1000,
         "log_every": 50,
@@ -342,6 +343,8 @@ def _recipe_options(recipe: str, given: dict[str, Any]) -> dict[str, Any]:
         options.pop("cap_minutes", None)  # the length asked for is the length run
     if "image_height" in given and "height_from_scene" not in given:
         options["height_from_scene"] = False  # the height asked for is the height used
+    if "lambda_depth" in given and "depth_from_scene" not in given:
+        options["depth_from_scene"] = False  # the weight asked for needs the depth
     return options
 
 

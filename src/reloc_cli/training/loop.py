@@ -309,6 +309,7 @@ def _loop(run: TrainingRun, progress: ProgressSink) -> TrainResult:
         config=config,
         world_size=run.ranks.world_size,
         input_note=run.height_choice.describe() if run.height_choice is not None else None,
+        depth_note=run.depth_note,
         last_validation=run.last_validation,
     )
 

@@ -42,6 +42,7 @@ class TrainResult:
     config: TrainConfig
     world_size: int = 1  # processes of a data-parallel run; batch_size is per process
     input_note: str | None = None  # how the input height was chosen from the scene (fast)
+    depth_note: str | None = None  # the recipe's dense warm start off for this scene
     validation_frames: int = 0  # of num_train_frames, held out for validation (--val-frames)
     last_validation: ValidationResult | None = None  # the latest validation of this call
 
@@ -73,4 +74,6 @@ def result_summary(run: TrainingRun, result: TrainResult) -> dict:
         summary["cut_short_by_cap"] = cut
     if result.input_note is not None:
         summary["input_height"] = result.input_note
+    if result.depth_note is not None:
+        summary["dense_warm_start"] = result.depth_note
     return summary

@@ -12,6 +12,11 @@ The rule: train at the recipe's height H unless the training frames hold fewer
 than ``MIN_KEYPOINTS_PER_CELL`` corresponded keypoints per output cell there (mean
 over the training frames, keypoints counted once each), then at H / 2 (a multiple
 of 8). Two heights only: those are the ones measured.
+
+**The dense warm start** (``LossOptions.depth_from_scene``, set by the ``fast``
+recipe): on a scene whose `prepare` wrote no dense depth (``--no-dense``, ``--covis
+none``, or too few triangulated points to sweep), the recipe's ``--lambda-depth`` is
+set to 0 and the summary says so; an explicit ``--lambda-depth`` needs the depth.
 """
 
 from __future__ import annotations
@@ -97,3 +102,20 @@ def resolve_scene_height(
     if sampler.coarse_height is not None and sampler.coarse_height >= choice.height:
         changes["coarse_height"] = None
     return dataclasses.replace(config, **changes), choice
+
+
+NO_DENSE_NOTE = (
+    "off: the scene has no dense depth (prepare's --no-dense, --covis none, or too few "
+    "points to sweep); `reloc prepare` with --dense adds it"
+)
+
+
+def resolve_scene_depth(config: TrainConfig, scene: SceneData) -> tuple[TrainConfig, str | None]:
+    """``config`` with ``depth_from_scene`` applied (the module docstring) and consumed,
+    and the note for the summary (None: the dense warm start runs as configured)."""
+    if not config.losses.depth_from_scene:
+        return config, None
+    if scene.dense is not None and len(scene.dense.frames_F) > 0:
+        return dataclasses.replace(config, depth_from_scene=False), None
+    note = NO_DENSE_NOTE if config.losses.lambda_depth > 0 else None
+    return dataclasses.replace(config, lambda_depth=0.0, depth_from_scene=False), note

@@ -32,7 +32,11 @@ from reloc_cli.training.distributed import Ranks, check_resume
 from reloc_cli.training.metrics_log import truncate_after
 from reloc_cli.training.run_folder import RunFolder, RunMetadata
 from reloc_cli.training.sampler import FrameSampler, StagedSampler
-from reloc_cli.training.scene_defaults import HeightChoice, resolve_scene_height
+from reloc_cli.training.scene_defaults import (
+    HeightChoice,
+    resolve_scene_depth,
+    resolve_scene_height,
+)
 from reloc_cli.training.scene_record import SceneRecord, record_scene
 from reloc_cli.training.validation import ValidationResult, Validator, validation_frames
 
@@ -52,6 +56,7 @@ class TrainingRun:
     precision: str = "fp32"  # config.run.precision resolved for the device: fp32 or bf16
     scale: SceneScale | None = None
     height_choice: HeightChoice | None = None  # the input height chosen from the scene
+    depth_note: str | None = None  # the dense warm start turned off for the scene
     validator: Validator | None = None
     best: ValidationResult | None = None
     last_validation: ValidationResult | None = None  # this call's latest
@@ -148,6 +153,8 @@ def setup_run(
     _check_run_dir(config)
     scene = load_scene(config.scene_path)
     config, height_choice = resolve_scene_height(config, scene)
+    config, depth_note = resolve_scene_depth(config, scene)
+    spec, plan = config.spec, config.loss_plan
     guards.before_training(config, spec, scene, device)  # run folder, covis, memory
     init_seed, sample_seed = _derived_seeds(config.run.seed)
     offset = mean_camera_centre(scene) if len(scene.split_indices("train")) else (0.0, 0.0, 0.0)
@@ -198,6 +205,7 @@ def setup_run(
     run = TrainingRun(config, plan, device, net, optimizer, sampler, meta, loss_options, precision)
     run.scale = scale
     run.height_choice = height_choice
+    run.depth_note = depth_note
     run.validator = validator
     run.ranks = ranks
     if ranks.is_main:
@@ -271,4 +279,5 @@ def check_before_launch(config: TrainConfig) -> None:
     _check_run_dir(config)
     scene = load_scene(config.scene_path)
     config, _ = resolve_scene_height(config, scene)
+    config, _ = resolve_scene_depth(config, scene)
     guards.before_training(config, config.spec, scene, resolve_device(config.run.device))
