@@ -116,7 +116,7 @@ def loose_images(
         if run.record is not None and run.record.cameras:
             return _camera_images(patterns, run.cameras, "the run's scene")
         if run.record is not None and run.record.intrinsics:
-            return _run_intrinsics_images(patterns, run)
+            return _run_intrinsics_images(patterns, run, run.record.intrinsics)
         why = (
             ""
             if run.record is None
@@ -182,12 +182,12 @@ def _camera_images(
 
 
 def _run_intrinsics_images(
-    patterns: list[str] | tuple[str, ...], run: RunScene
+    patterns: list[str] | tuple[str, ...], run: RunScene, intrinsics: list[dict[str, Any]]
 ) -> list[QueryImage]:
-    """Loose images of the size of the run's training frames, with their shared K."""
-    assert run.record is not None
+    """Loose images of the size of the run's training frames (``intrinsics``: their
+    recorded width, height and K), with their shared K."""
     by_size: dict[tuple[int, int], list[np.ndarray]] = {}
-    for entry in run.record.intrinsics:
+    for entry in intrinsics:
         size = (int(entry["width"]), int(entry["height"]))
         by_size.setdefault(size, []).append(np.asarray(entry["K"], np.float64))
     paths = expand_image_paths(patterns)
