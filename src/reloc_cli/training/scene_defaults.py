@@ -119,3 +119,13 @@ def resolve_scene_depth(config: TrainConfig, scene: SceneData) -> tuple[TrainCon
         return dataclasses.replace(config, depth_from_scene=False), None
     note = NO_DENSE_NOTE if config.losses.lambda_depth > 0 else None
     return dataclasses.replace(config, lambda_depth=0.0, depth_from_scene=False), note
+
+
+def resolve_scene_defaults(
+    config: TrainConfig, scene: SceneData
+) -> tuple[TrainConfig, HeightChoice | None, str | None]:
+    """``config`` with everything a recipe derives from the scene applied: the input
+    height (and how it was chosen) and the dense warm start (and the note when off)."""
+    config, height = resolve_scene_height(config, scene)
+    config, depth_note = resolve_scene_depth(config, scene)
+    return config, height, depth_note

@@ -32,11 +32,7 @@ from reloc_cli.training.distributed import Ranks, check_resume
 from reloc_cli.training.metrics_log import truncate_after
 from reloc_cli.training.run_folder import RunFolder, RunMetadata
 from reloc_cli.training.sampler import FrameSampler, StagedSampler
-from reloc_cli.training.scene_defaults import (
-    HeightChoice,
-    resolve_scene_depth,
-    resolve_scene_height,
-)
+from reloc_cli.training.scene_defaults import HeightChoice, resolve_scene_defaults
 from reloc_cli.training.scene_record import SceneRecord, record_scene
 from reloc_cli.training.validation import ValidationResult, Validator, validation_frames
 
@@ -148,12 +144,10 @@ def setup_run(
     progress: task ``loading images`` (one unit a training image decoded). ranks: this
     process's place in a data-parallel run (None: one process)."""
     ranks = ranks or Ranks()
-    spec, plan = config.spec, config.loss_plan
     device = ranks.device(config.run.device)
     _check_run_dir(config)
     scene = load_scene(config.scene_path)
-    config, height_choice = resolve_scene_height(config, scene)
-    config, depth_note = resolve_scene_depth(config, scene)
+    config, height_choice, depth_note = resolve_scene_defaults(config, scene)
     spec, plan = config.spec, config.loss_plan
     guards.before_training(config, spec, scene, device)  # run folder, covis, memory
     init_seed, sample_seed = _derived_seeds(config.run.seed)
@@ -278,6 +272,5 @@ def check_before_launch(config: TrainConfig) -> None:
     bad input is one line before N processes start, not one line from each."""
     _check_run_dir(config)
     scene = load_scene(config.scene_path)
-    config, _ = resolve_scene_height(config, scene)
-    config, _ = resolve_scene_depth(config, scene)
+    config, _, _ = resolve_scene_defaults(config, scene)
     guards.before_training(config, config.spec, scene, resolve_device(config.run.device))
